@@ -46,6 +46,7 @@ use cnrtk_gnss::coord::{ecef_to_enu, ecef_to_geodetic, sub};
 use cnrtk_gnss::ephemeris::store::EphemerisStore;
 use cnrtk_gnss::travel::geometry;
 use cnrtk_gnss::{GpsTime, Sat, SignalCode, System};
+use std::borrow::Cow;
 use std::collections::BTreeMap;
 
 /// Interpolation method (config `engine.interpolation`).
@@ -409,9 +410,15 @@ pub fn interpolate_with(
             continue;
         }
         // Every contributing station must have the signal, on the same orbit.
-        let per: Option<Vec<&SignalSnapshot>> = stations
+        // Each as the network serves it (on the network's or the common level).
+        let per: Option<Vec<Cow<'_, SignalSnapshot>>> = stations
             .iter()
-            .map(|(_, st)| st.signals.get(&(sat, signal)).filter(|s| s.iode == ms.iode))
+            .map(|(name, st)| {
+                st.signals
+                    .get(&(sat, signal))
+                    .filter(|s| s.iode == ms.iode)
+                    .map(|s| net.signal(name, (sat, signal), s))
+            })
             .collect();
         let Some(per) = per else { continue };
         let Some(el_u) = elevation_at_user(sat, ms.iode) else {

@@ -647,18 +647,34 @@ pub enum AmbiguityKind {
 
 impl NetworkInput {
     /// The input of one network from network AR's epoch state
-    /// ([`crate::netar::NetworkArState`], pairs `Δ = auxiliary − master`), the
-    /// master's N̂ of the same kind (L1 N̂, or N̂1 − N̂2 for the wide lane) and
-    /// the satellites on which the master's N̂ began a new arc.
+    /// ([`crate::netar::NetworkArState`], pairs `Δ = auxiliary − master`)
+    /// and every station's own N̂ of the same kind (`own`: station → sat →
+    /// L1 N̂, or N̂1 − N̂2 for the wide lane, as in its compact corrections),
+    /// plus the satellites on which the master's N̂ began a new arc.
+    ///
+    /// Network AR resolves the integer of the double-differenced compact
+    /// corrections, `I = ∇Δ(N − N̂)`; the true double difference this input
+    /// wants is `∇ΔN = I + ∇ΔN̂`. A satellite missing an own N̂ at the
+    /// master or the auxiliary (or at either for the reference) is left out.
     pub fn from_network_ar(
         ar: &crate::netar::NetworkArState,
         master: &str,
-        master_ambiguity: BTreeMap<Sat, i64>,
+        own: &BTreeMap<String, BTreeMap<Sat, i64>>,
         master_slips: BTreeSet<Sat>,
         kind: AmbiguityKind,
     ) -> NetworkInput {
+        let empty = BTreeMap::new();
+        let master_ambiguity = own.get(master).cloned().unwrap_or_default();
         let mut baselines = BTreeMap::new();
         for b in ar.baselines.iter().filter(|b| b.master == master) {
+            let aux = own.get(&b.auxiliary).unwrap_or(&empty);
+            let dd_own = |sat: Sat| -> Option<i64> {
+                let r = b.reference?;
+                Some(
+                    (aux.get(&sat)? - aux.get(&r)?)
+                        - (master_ambiguity.get(&sat)? - master_ambiguity.get(&r)?),
+                )
+            };
             let fixes: BTreeMap<Sat, i64> = b
                 .pairs
                 .iter()
@@ -667,7 +683,7 @@ impl NetworkInput {
                         AmbiguityKind::L1 => p.l1_cycles,
                         AmbiguityKind::WideLane => p.wide_lane_cycles,
                     };
-                    v.map(|v| (p.sat, v))
+                    Some((p.sat, v? + dd_own(p.sat)?))
                 })
                 .collect();
             baselines.insert(b.auxiliary.clone(), fixes);

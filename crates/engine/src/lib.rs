@@ -3,6 +3,7 @@
 //! time is passed in; no clocks, no I/O.
 
 pub mod correction;
+pub mod driver;
 pub mod error;
 pub mod interp;
 pub mod lambda;

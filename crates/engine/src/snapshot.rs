@@ -12,6 +12,7 @@
 
 use crate::correction::Correction;
 use cnrtk_gnss::{GpsTime, Sat, SignalCode};
+use std::borrow::Cow;
 use std::collections::{BTreeMap, BTreeSet};
 
 /// How a station's N̂ of a satellite signal stands.
@@ -69,6 +70,25 @@ pub struct StationSnapshot {
     pub signals: BTreeMap<(Sat, SignalCode), SignalSnapshot>,
 }
 
+/// How one station's signal sits in one network: the integer that moves
+/// the station's own N̂ (§2.1) onto the network's level (network fix, §2.2)
+/// and, when leveled, onto the common level (§2.4). A station shared by
+/// several networks has one entry per network: without leveling its N̂
+/// differs between them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SignalLevel {
+    /// Added to the station's own N̂ (cycles); the phase correction moves by
+    /// `−λ·shift_cycles`.
+    pub shift_cycles: i64,
+    pub level: LevelStatus,
+    /// The phase on this level is not continuous with the previous epoch
+    /// (replaces the station's own slip flag: a receiver slip that the
+    /// leveling repaired is no slip here).
+    pub slip: bool,
+    /// Time since the phase on this level became continuous, seconds.
+    pub lock_s: f64,
+}
+
 /// One network of a snapshot.
 #[derive(Debug, Clone, PartialEq)]
 pub struct NetworkSnapshot {
@@ -78,12 +98,48 @@ pub struct NetworkSnapshot {
     pub leveled: bool,
     /// Satellites not to be served from this network (failed closure, §2.4).
     pub withheld: BTreeSet<Sat>,
+    /// Per station of the network, per signal, its level in this network.
+    /// A station without an entry is served as its [`StationSnapshot`]
+    /// stands; a station with an entry but without a signal in it serves
+    /// that signal as `Float` on its own N̂.
+    pub levels: BTreeMap<String, BTreeMap<(Sat, SignalCode), SignalLevel>>,
 }
 
 impl NetworkSnapshot {
     /// Master first, then the auxiliaries in their order.
     pub fn stations(&self) -> impl Iterator<Item = &str> + '_ {
         std::iter::once(self.master.as_str()).chain(self.auxiliaries.iter().map(String::as_str))
+    }
+
+    /// A station's signal as this network serves it: shifted onto the
+    /// network's (or the common) level, with that level's status, slip flag
+    /// and lock time.
+    pub fn signal<'a>(
+        &self,
+        station: &str,
+        key: (Sat, SignalCode),
+        s: &'a SignalSnapshot,
+    ) -> Cow<'a, SignalSnapshot> {
+        let Some(levels) = self.levels.get(station) else {
+            return Cow::Borrowed(s);
+        };
+        let mut out = s.clone();
+        match levels.get(&key) {
+            Some(l) => {
+                if l.shift_cycles != 0 {
+                    out.phase_m = match (s.phase_m, s.wavelength_m) {
+                        (Some(p), Some(lam)) => Some(p - lam * l.shift_cycles as f64),
+                        _ => None,
+                    };
+                    out.ambiguity_cycles = s.ambiguity_cycles.map(|a| a + l.shift_cycles);
+                }
+                out.level = l.level;
+                out.slip = l.slip;
+                out.lock_s = l.lock_s;
+            }
+            None => out.level = LevelStatus::Float,
+        }
+        Cow::Owned(out)
     }
 }
 

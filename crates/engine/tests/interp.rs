@@ -118,6 +118,7 @@ fn snapshot(
             auxiliaries: stations[1..].iter().map(|s| s.0.to_string()).collect(),
             leveled: true,
             withheld: BTreeSet::new(),
+            levels: BTreeMap::new(),
         },
     );
     Snapshot {

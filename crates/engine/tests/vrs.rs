@@ -167,6 +167,7 @@ fn snapshot(
                     auxiliaries: aux.iter().map(|a| a.to_string()).collect(),
                     leveled: true,
                     withheld: BTreeSet::new(),
+            levels: BTreeMap::new(),
                 },
             )
         })

@@ -249,6 +249,7 @@ fn run(tows: impl Iterator<Item = i64>) -> Pass {
             auxiliaries: aux.iter().map(|a| a.to_string()).collect(),
             leveled: false,
             withheld: BTreeSet::new(),
+            levels: BTreeMap::new(),
         };
         let snapshot = Snapshot {
             time,
