@@ -22,8 +22,11 @@
 //! integer; the driver takes that constant out again (the most common
 //! change over the satellites whose own arcs continue), so that the served
 //! phase keeps its level and a rover sees no common jump. For the common
-//! level this constant is one for all networks, so that a rover changing
-//! network sees none either.
+//! level the constant is kept per network: a change of the leveling
+//! reference satellite g re-expresses each network's shifts by that
+//! network's own shift of the new g, which differs between networks. A
+//! network leveled for the first time takes the most common constant of the
+//! others.
 //!
 //! Resolution is GPS (the `netar.system`); other systems' corrections are
 //! carried at `Float` on the station's own N̂ (served only by products that
@@ -98,6 +101,8 @@ struct LevelTrack {
 /// Keys of the remembered integer shifts.
 type NarKey = (String, String, u8); // network, auxiliary, band 1|2
 type ShiftKey = (String, String, Sat, u8); // network, station, sat, band
+/// Per network, per station, per signal: its level in that network.
+type NetworkLevels = BTreeMap<String, BTreeMap<String, BTreeMap<(Sat, SignalCode), SignalLevel>>>;
 
 /// The network engine with its state across epochs.
 #[derive(Debug, Clone)]
@@ -117,9 +122,10 @@ pub struct Engine {
     nar_offsets: BTreeMap<NarKey, i64>,
     /// Applied leveling shifts of the previous epoch per (network, sat), per kind.
     lev_applied: [BTreeMap<(String, Sat), i64>; 2],
-    lev_offsets: [i64; 2],
+    /// Leveling continuity offsets per network, per kind.
+    lev_offsets: [BTreeMap<String, i64>; 2],
     tracks: BTreeMap<(String, String, Sat, SignalCode), LevelTrack>,
-    levels: BTreeMap<String, BTreeMap<String, BTreeMap<(Sat, SignalCode), SignalLevel>>>,
+    levels: NetworkLevels,
     last_time: Option<GpsTime>,
 }
 
@@ -132,7 +138,7 @@ impl Engine {
         opts: EngineOptions,
     ) -> Result<Engine, EngineError> {
         for n in &networks {
-            if n.auxiliaries.iter().any(|a| *a == n.master) {
+            if n.auxiliaries.contains(&n.master) {
                 return Err(EngineError::NetworkStationUnknown {
                     network: n.id.clone(),
                     station: n.master.clone(),
@@ -153,7 +159,7 @@ impl Engine {
             nar_applied: BTreeMap::new(),
             nar_offsets: BTreeMap::new(),
             lev_applied: [BTreeMap::new(), BTreeMap::new()],
-            lev_offsets: [0, 0],
+            lev_offsets: [BTreeMap::new(), BTreeMap::new()],
             tracks: BTreeMap::new(),
             levels: BTreeMap::new(),
             last_time: None,
@@ -247,6 +253,18 @@ impl Engine {
     /// previous one change nothing and return the previous snapshot's
     /// stations with empty results.
     pub fn process(&mut self, time: GpsTime, epochs: &BTreeMap<String, ObsEpoch>) -> EngineEpoch {
+        self.process_with(time, epochs, &mut |_| {})
+    }
+
+    /// [`Engine::process`] with a hook that sees (and may change) the
+    /// epoch's network AR result before the leveling and the level update
+    /// use it — for tests that inject a wrong fix on one baseline.
+    pub fn process_with(
+        &mut self,
+        time: GpsTime,
+        epochs: &BTreeMap<String, ObsEpoch>,
+        netar_hook: &mut dyn FnMut(&mut NetArEpoch),
+    ) -> EngineEpoch {
         let stale = self.last_time.is_some_and(|t| time.diff_s(t) <= 0.0);
         let mut corrections: BTreeMap<String, Vec<Correction>> = BTreeMap::new();
         if !stale {
@@ -279,13 +297,14 @@ impl Engine {
             );
             self.stations.insert(id.clone(), snap);
         }
-        let netar = match (&mut self.netar, stale) {
+        let mut netar = match (&mut self.netar, stale) {
             (Some(ar), false) => ar.process(time, &corrections),
             _ => NetArEpoch {
                 time,
                 networks: Vec::new(),
             },
         };
+        netar_hook(&mut netar);
         let (lev_l1, lev_wl) = if stale {
             (LevelingOutput::default(), LevelingOutput::default())
         } else {
@@ -495,13 +514,13 @@ impl Engine {
         }
         self.nar_applied = nar_applied;
 
-        // --- Leveling shifts, one continuity offset per kind for all networks.
+        // --- Leveling shifts, one continuity offset per kind and network.
         let leveling_on = self.opts.leveling.mode == LevelingMode::On;
         let mut lev_now: [BTreeMap<(String, Sat), i64>; 2] = [BTreeMap::new(), BTreeMap::new()];
         if leveling_on {
             for (k, out) in [lev_l1, lev_wl].into_iter().enumerate() {
-                let mut diffs = Vec::new();
                 for (net, l) in &out.networks {
+                    let mut diffs = Vec::new();
                     if l.status == NetworkStatus::Unleveled {
                         continue;
                     }
@@ -522,26 +541,26 @@ impl Engine {
                             }
                         }
                     }
+                    if !diffs.is_empty() {
+                        self.lev_offsets[k].insert(net.clone(), mode(&diffs));
+                    }
                 }
-                if !diffs.is_empty() {
-                    self.lev_offsets[k] = mode(&diffs);
-                }
+                let others: Vec<i64> = self.lev_offsets[k].values().copied().collect();
+                let fallback = mode(&others);
                 for (net, l) in &out.networks {
                     if l.status == NetworkStatus::Unleveled {
                         continue;
                     }
+                    let off = *self.lev_offsets[k].entry(net.clone()).or_insert(fallback);
                     for (sat, x) in &l.shifts {
-                        lev_now[k].insert((net.clone(), *sat), x + self.lev_offsets[k]);
+                        lev_now[k].insert((net.clone(), *sat), x + off);
                     }
                 }
             }
         }
 
         // --- Per network, station and signal: shift, level, slip, lock.
-        let mut levels: BTreeMap<
-            String,
-            BTreeMap<String, BTreeMap<(Sat, SignalCode), SignalLevel>>,
-        > = BTreeMap::new();
+        let mut levels: NetworkLevels = BTreeMap::new();
         let mut tracks = BTreeMap::new();
         for n in &self.networks {
             let mut per_station = BTreeMap::new();

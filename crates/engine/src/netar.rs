@@ -1072,7 +1072,14 @@ impl NetworkAr {
                 let (Some(dm), Some(da)) =
                     (data.get(b.master.as_str()), data.get(b.auxiliary.as_str()))
                 else {
-                    // A station is missing this epoch: keep the state.
+                    // A station is missing this epoch: keep the state, but
+                    // forget the arcs that ended at the station present (a
+                    // slip seen now is not seen again next epoch).
+                    for (st, sat) in &new_arc {
+                        if *st == b.master || *st == b.auxiliary {
+                            b.restart_sat(*sat);
+                        }
+                    }
                     state.baselines.push(BaselineAr {
                         master: b.master.clone(),
                         auxiliary: b.auxiliary.clone(),

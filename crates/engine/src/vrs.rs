@@ -22,6 +22,17 @@
 //! station set gives the same level, otherwise the network and each
 //! contributor's N̂ must stay the same. A level change is thus always a new
 //! lock for the rover, never a silent jump.
+//!
+//! Common jumps: the common level is defined between satellites only, so
+//! two networks (or one network before and after its reference satellite
+//! changed) may serve it with a different integer common to every
+//! satellite of a band. Such a constant is invisible to a rover's double
+//! differences but would show as a slip on every satellite of the virtual
+//! station. Each epoch the generator compares the continuing common-level
+//! phases with their prediction from the previous epoch (value + rate ×
+//! dt); when the median difference of a band is a whole number of cycles
+//! (≥ 1, within 0.2 cycle of it), that integer is taken into the virtual
+//! station's own ambiguity of the band, so the served phase continues.
 
 use crate::interp::{interpolate, InterpOptions, UserCorrection};
 use crate::snapshot::{LevelStatus, Snapshot};
@@ -74,7 +85,13 @@ struct VrsArc {
     start: GpsTime,
     last: GpsTime,
     key: LevelKey,
+    /// The correction δφ_u served last, metres, and its rate.
+    last_phase_m: f64,
+    last_rate_m_s: Option<f64>,
 }
+
+/// Largest distance of a band's median jump from its integer, cycles.
+const COMMON_JUMP_TOLERANCE_CYCLES: f64 = 0.2;
 
 /// The VRS of one virtual position: lock-time state across epochs (one call
 /// per epoch, in time order).
@@ -83,6 +100,9 @@ pub struct VrsGenerator {
     pos_ecef_m: [f64; 3],
     opts: VrsOptions,
     arcs: BTreeMap<(Sat, SignalCode), VrsArc>,
+    /// Per system and band, the integer taken into the virtual station's
+    /// ambiguity (common jumps), cycles.
+    band_offsets: BTreeMap<(cnrtk_gnss::System, u8), i64>,
 }
 
 impl VrsGenerator {
@@ -92,6 +112,7 @@ impl VrsGenerator {
             pos_ecef_m,
             opts,
             arcs: BTreeMap::new(),
+            band_offsets: BTreeMap::new(),
         }
     }
 
@@ -113,6 +134,46 @@ impl VrsGenerator {
         Ok(self.synthesize(user.time, network, &user.corrections, store))
     }
 
+    /// Takes a whole-cycle jump common to the continuing common-level
+    /// phases of a band into that band's offset (module doc).
+    fn absorb_common_jumps(&mut self, time: GpsTime, corrections: &[UserCorrection]) {
+        let mut diffs: BTreeMap<(cnrtk_gnss::System, u8), Vec<f64>> = BTreeMap::new();
+        for c in corrections {
+            if c.level != LevelStatus::Leveled || c.slip || c.level > self.opts.max_level {
+                continue;
+            }
+            let (Some(d), Some(lam)) = (c.phase_m, c.wavelength_m) else {
+                continue;
+            };
+            let Some(a) = self.arcs.get(&(c.sat, c.signal)) else {
+                continue;
+            };
+            let dt = time - a.last;
+            if a.key != LevelKey::Common || dt <= 0.0 || dt > self.opts.max_gap_s {
+                continue;
+            }
+            let predicted = a.last_phase_m + a.last_rate_m_s.unwrap_or(0.0) * dt;
+            diffs
+                .entry((c.sat.system, c.signal.band_number()))
+                .or_default()
+                .push((d - predicted) / lam);
+        }
+        for (band, mut v) in diffs {
+            v.sort_by(f64::total_cmp);
+            let median = v[v.len() / 2];
+            let jump = median.round();
+            let agree = v
+                .iter()
+                .filter(|x| (*x - jump).abs() <= COMMON_JUMP_TOLERANCE_CYCLES)
+                .count();
+            // A jump of most satellites of the band (at least three), never
+            // one satellite's own.
+            if jump != 0.0 && agree >= 3 && 3 * agree >= 2 * v.len() {
+                *self.band_offsets.entry(band).or_insert(0) += jump as i64;
+            }
+        }
+    }
+
     /// The virtual observations at `time` from user corrections of `network`.
     /// Signals whose ephemeris (by IODE) is missing are left out.
     pub fn synthesize(
@@ -122,6 +183,7 @@ impl VrsGenerator {
         corrections: &[UserCorrection],
         store: &EphemerisStore,
     ) -> ObsEpoch {
+        self.absorb_common_jumps(time, corrections);
         let mut sats: BTreeMap<Sat, SatObs> = BTreeMap::new();
         for c in corrections {
             if c.level > self.opts.max_level {
@@ -143,7 +205,12 @@ impl VrsGenerator {
             let key = (c.sat, c.signal);
             match (c.phase_m, c.wavelength_m) {
                 (Some(d), Some(lam)) => {
-                    o.phase_cycles = Some((base_m + d) / lam);
+                    let offset = self
+                        .band_offsets
+                        .get(&(c.sat.system, c.signal.band_number()))
+                        .copied()
+                        .unwrap_or(0);
+                    o.phase_cycles = Some((base_m + d) / lam - offset as f64);
                     let rate = range_rate_m_s + c.phase_rate_m_s.unwrap_or(0.0);
                     o.doppler_hz = Some(-rate / lam);
                     let level = if c.level == LevelStatus::Leveled {
@@ -170,6 +237,8 @@ impl VrsGenerator {
                             start,
                             last: time,
                             key: level,
+                            last_phase_m: d,
+                            last_rate_m_s: c.phase_rate_m_s,
                         },
                     );
                 }

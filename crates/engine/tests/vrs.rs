@@ -90,6 +90,7 @@ fn store(v: [f64; 3], n: usize) -> (EphemerisStore, Vec<Sat>) {
     (s, sats)
 }
 
+#[derive(Clone, Copy)]
 struct Sig {
     code_m: f64,
     phase_m: f64,
@@ -167,7 +168,7 @@ fn snapshot(
                     auxiliaries: aux.iter().map(|a| a.to_string()).collect(),
                     leveled: true,
                     withheld: BTreeSet::new(),
-            levels: BTreeMap::new(),
+                    levels: BTreeMap::new(),
                 },
             )
         })
@@ -345,4 +346,57 @@ fn signals_worse_than_the_served_level_are_left_out() {
     let e = vrs.epoch(&snap, "N", v, &store).expect("vrs");
     let served: Vec<Sat> = e.sats.iter().map(|s| s.sat).collect();
     assert_eq!(served, vec![sats[0]]);
+}
+
+#[test]
+fn a_whole_cycle_jump_common_to_a_band_is_absorbed_and_a_single_one_is_not() {
+    let a_pos = point(0.0, 0.0, 100.0);
+    let b_pos = point(40.0, 0.0, 300.0);
+    let v = point(20.0, 5.0, 150.0);
+    let (store, sats) = store(v, 5);
+    let lam = wavelength_m(System::Gps, L1, None).expect("L1");
+    let mut vrs = VrsGenerator::new(v, opts());
+    let nets: &[(&str, &str, &[&str])] = &[("N1", "A", &["B"]), ("N2", "B", &["A"])];
+    // Phase corrections per satellite, plus whole cycles per epoch.
+    let mut run = |k: u32, extra: &dyn Fn(usize) -> f64, net: &str| {
+        let t = t0().add_s(f64::from(k)); // 1 Hz: the troposphere at the user barely moves
+        let sigs: Vec<(Sat, Sig)> = sats
+            .iter()
+            .enumerate()
+            .map(|(i, s)| (*s, sig(0.01 * i as f64 + lam * extra(i))))
+            .collect();
+        let stations = [("A", a_pos, sigs.clone()), ("B", b_pos, sigs)];
+        let snap = snapshot(t, &store, &stations, nets);
+        let e = vrs.epoch(&snap, net, v, &store).expect("vrs");
+        // Phase minus the geometric part, cycles (what a rover differences).
+        sats.iter()
+            .map(|s| {
+                let o = l1(&e, *s);
+                let g = geometry(store.select(*s, t).expect("eph"), v, t).expect("geometry");
+                let clock = SPEED_OF_LIGHT_M_S * g.state.clock_bias_s;
+                (
+                    o.phase_cycles.expect("phase") - (g.range_m - clock) / lam,
+                    o.loss_of_lock,
+                )
+            })
+            .collect::<Vec<_>>()
+    };
+    let before = run(0, &|_| 0.0, "N1");
+    // Every satellite 3 cycles up at a network change: one integer common to
+    // the band, taken into the virtual ambiguity — no jump, no slip.
+    let after = run(1, &|_| 3.0, "N2");
+    for (b, a) in before.iter().zip(&after) {
+        assert!(
+            (a.0 - b.0).abs() < 0.05,
+            "served phase moved {} cycles",
+            a.0 - b.0
+        );
+        assert!(!a.1, "loss of lock at a common jump");
+    }
+    // One satellite 2 cycles more: its own jump, not absorbed.
+    let single = run(2, &|i| if i == 0 { 5.0 } else { 3.0 }, "N2");
+    assert!((single[0].0 - after[0].0 - 2.0).abs() < 0.05);
+    for (s, a) in single[1..].iter().zip(&after[1..]) {
+        assert!((s.0 - a.0).abs() < 0.05);
+    }
 }
