@@ -16,7 +16,14 @@ commands:
                                                 play a scenario's stations as live NTRIP sources
   sim --layout korea70|metro2|FILE --seed N --out DIR [--start T] [--duration S] [--interval S]
       [--scenario-out FILE] [--nav FILE] [--mask DEG] [--slip-rate PER_H] [--gap-rate PER_H]
-                                                simulated stations, users and vehicles with known truth";
+                                                simulated stations, users and vehicles with known truth
+      [--upload HOST:PORT --password-env VAR | --serve ADDR] [--ntrip-version 1|2] [--speed X]
+      [--live-users]                            ... and stream the stations live while simulating
+  eval rover --pos FILE.pos (--ref X,Y,Z | --ref-track TRACK.csv | --scenario FILE)
+       [--from T] [--to T] [--skip-s S] [--out DIR]
+                                                fix rate, 2DRMS, fix losses of an RTKLIB solution file
+  eval table1|boundary|predicted --scenario FILE ...
+                                                the paper's figures (DESIGN §6)";
 
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -32,6 +39,7 @@ fn main() -> ExitCode {
         "passwd" => cnrtk_tools::passwd::run(rest),
         "replay" => cnrtk_tools::replay::run(rest),
         "sim" => cnrtk_tools::sim::run(rest),
+        "eval" => cnrtk_tools::eval::run(rest),
         "-h" | "--help" | "help" => {
             println!("{USAGE}");
             Ok(())

@@ -574,9 +574,15 @@ pub fn replay(
             addr,
             version,
             password,
-        } => Sink::upload(&addr, version, &password, stations, &encoders, opts)?,
+        } => Sink::upload(
+            &addr,
+            version,
+            &password,
+            &mount_specs(stations, &encoders),
+            opts.max_backoff,
+        )?,
         Output::Serve { listener, password } => {
-            Sink::serve(listener, password, stations, &encoders)?
+            Sink::serve(listener, password, &mount_specs(stations, &encoders))?
         }
     };
     let result = play(stations, store, &mut encoders, &mut sink, opts);
@@ -685,6 +691,83 @@ fn play(
     }
 }
 
+fn mount_specs(stations: &[StationData], encoders: &[StationEncoder]) -> Vec<MountSpec> {
+    stations
+        .iter()
+        .zip(encoders)
+        .map(|(s, e)| MountSpec {
+            name: s.id.clone(),
+            pos_ecef_m: s.arp_ecef_m,
+            station_frames: e.station_frames().to_vec(),
+        })
+        .collect()
+}
+
+/// One outgoing stream of a [`LiveSink`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct MountSpec {
+    /// Mountpoint (and upload user name).
+    pub name: String,
+    /// Position for the sourcetable, ECEF metres.
+    pub pos_ecef_m: [f64; 3],
+    /// Frames every new connection starts with (e.g. 1006 + 1033), before
+    /// the latest ephemerides seen in [`Packet::ephemerides`].
+    pub station_frames: Vec<u8>,
+}
+
+/// The upload and serve machinery of the replay, for any per-station frame
+/// source (`cnrtk sim` live output): stream `i` of the mounts given to
+/// [`LiveSink::open`] is fed by [`LiveSink::send`]`(i, ..)`; the caller
+/// paces the epochs.
+pub struct LiveSink(Sink);
+
+impl std::fmt::Debug for LiveSink {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let kind = match &self.0 {
+            Sink::Upload { .. } => "upload",
+            Sink::Serve(..) => "serve",
+        };
+        f.debug_tuple("LiveSink").field(&kind).finish()
+    }
+}
+
+impl LiveSink {
+    /// Starts the uploaders (one thread and connection per mount) or the
+    /// built-in caster on `output`'s listener.
+    pub fn open(
+        output: Output,
+        mounts: &[MountSpec],
+        max_backoff: Duration,
+    ) -> Result<LiveSink, ReplayError> {
+        Ok(LiveSink(match output {
+            Output::Upload {
+                addr,
+                version,
+                password,
+            } => Sink::upload(&addr, version, &password, mounts, max_backoff)?,
+            Output::Serve { listener, password } => Sink::serve(listener, password, mounts)?,
+        }))
+    }
+
+    /// Blocks until the first rover is connected (serve), at once (upload).
+    pub fn wait_for_start(&mut self) -> Result<(), ReplayError> {
+        self.0.wait_for_start()
+    }
+
+    /// Hands one epoch's bytes to stream `i`; `block` waits for a slow
+    /// receiver instead of dropping (`Ok(false)`: dropped). A failed
+    /// uploader (refused, bad address) is returned as its error.
+    pub fn send(&mut self, i: usize, packet: Packet, block: bool) -> Result<bool, ReplayError> {
+        self.0.send(i, packet, block)
+    }
+
+    /// Ends every stream (uploads flushed and closed, rovers disconnected)
+    /// and waits for the threads.
+    pub fn finish(mut self) -> Result<(), ReplayError> {
+        self.0.finish()
+    }
+}
+
 /// The uploaders or the built-in caster.
 enum Sink {
     Upload {
@@ -699,9 +782,8 @@ impl Sink {
         addr: &str,
         version: NtripVersion,
         password: &str,
-        stations: &[StationData],
-        encoders: &[StationEncoder],
-        opts: &ReplayOptions,
+        mounts: &[MountSpec],
+        max_backoff: Duration,
     ) -> Result<Sink, ReplayError> {
         if addr
             .to_socket_addrs()
@@ -713,18 +795,18 @@ impl Sink {
         }
         let mut senders = Vec::new();
         let mut threads = Vec::new();
-        for (st, enc) in stations.iter().zip(encoders) {
+        for m in mounts {
             let (tx, rx) = mpsc::sync_channel::<Packet>(64);
             let up = Uploader {
                 addr: addr.to_string(),
-                mount: st.id.clone(),
+                mount: m.name.clone(),
                 version,
-                credentials: Credentials::new(&st.id, password),
-                station_frames: enc.station_frames().to_vec(),
-                max_backoff: opts.max_backoff,
+                credentials: Credentials::new(&m.name, password),
+                station_frames: m.station_frames.clone(),
+                max_backoff,
             };
             let handle = std::thread::Builder::new()
-                .name(format!("upload {}", st.id))
+                .name(format!("upload {}", m.name))
                 .spawn(move || up.run(rx))
                 .map_err(|source| ReplayError::Io {
                     context: "cannot start an upload thread".into(),
@@ -739,19 +821,17 @@ impl Sink {
     fn serve(
         listener: TcpListener,
         password: Option<String>,
-        stations: &[StationData],
-        encoders: &[StationEncoder],
+        mounts: &[MountSpec],
     ) -> Result<Sink, ReplayError> {
         let (started_tx, started_rx) = mpsc::sync_channel(1);
         let hub = Arc::new(Hub {
             mounts: Mutex::new(
-                stations
+                mounts
                     .iter()
-                    .zip(encoders)
-                    .map(|(s, e)| MountState {
-                        name: s.id.clone(),
-                        pos_ecef_m: s.arp_ecef_m,
-                        station_frames: e.station_frames().to_vec(),
+                    .map(|m| MountState {
+                        name: m.name.clone(),
+                        pos_ecef_m: m.pos_ecef_m,
+                        station_frames: m.station_frames.clone(),
                         ephemerides: BTreeMap::new(),
                         clients: Vec::new(),
                     })

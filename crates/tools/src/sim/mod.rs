@@ -29,8 +29,11 @@
 //! (1006 + 1019 + MSM7) per station and user, `truth.csv`, `receivers.csv`,
 //! per vehicle `ID_track.csv` and `ID.nmea` (GGA), a copy of the navigation
 //! file, and with `--scenario-out FILE` a scenario file (DESIGN §4).
+//! With `--upload` or `--serve` the stations' RTCM is also streamed live
+//! while it is generated ([`live`]).
 
 pub mod layout;
+pub mod live;
 pub mod model;
 pub mod rinex_out;
 pub mod rng;
@@ -96,6 +99,31 @@ pub enum SimError {
         #[source]
         source: RtcmError,
     },
+    #[error("live output")]
+    Live {
+        #[source]
+        source: crate::replay::ReplayError,
+    },
+}
+
+/// Receives the RTCM bytes of every receiver with an RTCM output (stations
+/// and users), epoch by epoch as they are generated — the same bytes the
+/// `ID.rtcm3` files get (live output, [`live`]).
+pub trait EpochSink {
+    /// The frames of receiver `id` at epoch `t` (1006 when due, new
+    /// ephemerides, MSM7); `ephemerides` repeats the ephemeris frames by
+    /// satellite. Not called while the receiver is in a data gap.
+    fn receiver_epoch(
+        &mut self,
+        id: &str,
+        kind: ReceiverKind,
+        t: GpsTime,
+        bytes: &[u8],
+        ephemerides: &[(Sat, Vec<u8>)],
+    ) -> Result<(), SimError>;
+
+    /// Every receiver of epoch `t` has been generated.
+    fn epoch_end(&mut self, t: GpsTime) -> Result<(), SimError>;
 }
 
 /// The simulated signals: GPS L1 C/A and L2 P(Y) (what CatNet-era receivers track).
@@ -260,6 +288,14 @@ pseudorange_m,phase_cycles";
 
 /// Runs a simulation and writes every output file.
 pub fn simulate(opts: &SimOptions) -> Result<SimSummary, SimError> {
+    simulate_with(opts, None)
+}
+
+/// [`simulate`], handing every epoch's RTCM bytes to `sink` as well.
+pub fn simulate_with(
+    opts: &SimOptions,
+    mut sink: Option<&mut dyn EpochSink>,
+) -> Result<SimSummary, SimError> {
     opts.layout.validate()?;
     if !opts.interval_s.is_finite()
         || opts.interval_s <= 0.0
@@ -527,6 +563,8 @@ pub fn simulate(opts: &SimOptions) -> Result<SimSummary, SimError> {
                     receiver: rx.id.clone(),
                     source,
                 };
+                let mut bytes = Vec::new();
+                let mut eph_frames = Vec::new();
                 if k % arp_every == 0 {
                     let arp = StationMessage::Arp(StationArp {
                         station_id,
@@ -541,11 +579,13 @@ pub fn simulate(opts: &SimOptions) -> Result<SimSummary, SimError> {
                         quarter_cycle: 0,
                         antenna_height_m: Some(0.0),
                     });
-                    rtcm.write(&encode_frame_of(&arp).map_err(err)?)?;
+                    bytes.extend(encode_frame_of(&arp).map_err(err)?);
                 }
                 for eph in &new_ephs {
                     let payload = cnrtk_proto::navmsg::encode(eph).map_err(err)?;
-                    rtcm.write(&cnrtk_proto::frame::encode_frame(&payload).map_err(err)?)?;
+                    let frame = cnrtk_proto::frame::encode_frame(&payload).map_err(err)?;
+                    bytes.extend_from_slice(&frame);
+                    eph_frames.push((eph.sat(), frame));
                 }
                 let frames = encode_msm(
                     &epoch,
@@ -556,9 +596,16 @@ pub fn simulate(opts: &SimOptions) -> Result<SimSummary, SimError> {
                 )
                 .map_err(err)?;
                 for f in frames {
-                    rtcm.write(&f)?;
+                    bytes.extend(f);
+                }
+                rtcm.write(&bytes)?;
+                if let Some(sink) = sink.as_deref_mut() {
+                    sink.receiver_epoch(&rx.id, rx.kind, t, &bytes, &eph_frames)?;
                 }
             }
+        }
+        if let Some(sink) = sink.as_deref_mut() {
+            sink.epoch_end(t)?;
         }
     }
     truth.finish()?;
@@ -727,9 +774,9 @@ fn parse_num<T: std::str::FromStr>(
     }
 }
 
-/// Options of `cnrtk sim` from the command line.
-pub fn options_from_args(args: &[String]) -> anyhow::Result<SimOptions> {
-    let a = Args::parse(
+/// Every option `cnrtk sim` takes (the live ones: [`live::options_from`]).
+fn parse_args(args: &[String]) -> anyhow::Result<Args> {
+    Args::parse(
         args,
         &[
             "layout",
@@ -743,11 +790,24 @@ pub fn options_from_args(args: &[String]) -> anyhow::Result<SimOptions> {
             "mask",
             "slip-rate",
             "gap-rate",
+            "upload",
+            "serve",
+            "password-env",
+            "ntrip-version",
+            "speed",
         ],
-        &[],
-    )?;
+        &["live-users"],
+    )
+}
+
+/// Options of `cnrtk sim` from the command line.
+pub fn options_from_args(args: &[String]) -> anyhow::Result<SimOptions> {
+    options_from(&parse_args(args)?)
+}
+
+fn options_from(a: &Args) -> anyhow::Result<SimOptions> {
     let layout = Layout::load(a.required("layout")?)?;
-    let seed = parse_num(&a, "seed", 1u64)?;
+    let seed = parse_num(a, "seed", 1u64)?;
     let mut o = SimOptions::new(layout, seed, PathBuf::from(a.required("out")?));
     if let Some(s) = a.optional("start") {
         o.start = crate::dump::parse_date(s)?;
@@ -755,23 +815,36 @@ pub fn options_from_args(args: &[String]) -> anyhow::Result<SimOptions> {
     if let Some(n) = a.optional("nav") {
         o.nav_path = PathBuf::from(n);
     }
-    o.duration_s = parse_num(&a, "duration", o.duration_s)?;
-    o.interval_s = parse_num(&a, "interval", o.interval_s)?;
-    o.elevation_mask_deg = parse_num(&a, "mask", o.elevation_mask_deg)?;
-    o.slip_rate_per_h = parse_num(&a, "slip-rate", o.slip_rate_per_h)?;
-    o.gap_rate_per_h = parse_num(&a, "gap-rate", o.gap_rate_per_h)?;
+    o.duration_s = parse_num(a, "duration", o.duration_s)?;
+    o.interval_s = parse_num(a, "interval", o.interval_s)?;
+    o.elevation_mask_deg = parse_num(a, "mask", o.elevation_mask_deg)?;
+    o.slip_rate_per_h = parse_num(a, "slip-rate", o.slip_rate_per_h)?;
+    o.gap_rate_per_h = parse_num(a, "gap-rate", o.gap_rate_per_h)?;
     o.scenario_out = a.optional("scenario-out").map(PathBuf::from);
     Ok(o)
 }
 
 /// `cnrtk sim --layout korea70|metro2|FILE --seed N --out DIR [--start T]
 /// [--duration S] [--interval S] [--scenario-out FILE] [--nav FILE]
-/// [--mask DEG] [--slip-rate PER_H] [--gap-rate PER_H]`: simulates and prints
-/// one JSON summary line.
+/// [--mask DEG] [--slip-rate PER_H] [--gap-rate PER_H] [--upload HOST:PORT
+/// --password-env VAR | --serve ADDR] [--ntrip-version 1|2] [--speed X]
+/// [--live-users]`: simulates and prints one JSON summary line (with a
+/// `live` object when streaming).
 pub fn run(args: &[String]) -> anyhow::Result<()> {
-    let opts = options_from_args(args)?;
-    let summary = simulate(&opts)?;
-    println!("{}", serde_json::to_string(&summary)?);
+    let a = parse_args(args)?;
+    let opts = options_from(&a)?;
+    match live::options_from(&a, &opts.layout)? {
+        None => {
+            let summary = simulate(&opts)?;
+            println!("{}", serde_json::to_string(&summary)?);
+        }
+        Some(l) => {
+            let (summary, stats) = live::simulate_live(&opts, l)?;
+            let mut v = serde_json::to_value(&summary)?;
+            v["live"] = serde_json::to_value(&stats)?;
+            println!("{v}");
+        }
+    }
     Ok(())
 }
 
