@@ -1,6 +1,11 @@
 //! The admin/status HTTP server (hyper 1, HTTP/1.1) on its own listener:
 //! `/metrics` (Prometheus text format 0.0.4), `/status` (JSON: stations,
-//! mounts, rovers), `/health` (200 `ok`), `/` (a small HTML status page).
+//! mounts, rovers, the network engine, pins), `/health` (200 `ok`), `/` (a
+//! small HTML status page), and the operator endpoints of DESIGN §4:
+//! `POST /admin/pin?user=NAME&network=ID` pins every session of a user
+//! (current and future) to a network, `DELETE /admin/pin?user=NAME` unpins
+//! (400 for bad parameters, 404 for an unknown network; with `[admin]
+//! token_env` set they need `Authorization: Bearer TOKEN`, else 401).
 
 use std::convert::Infallible;
 use std::sync::atomic::Ordering;
@@ -12,7 +17,7 @@ use hyper::{Method, Request, Response, StatusCode};
 use hyper_util::rt::TokioIo;
 use serde_json::{json, Value};
 use tokio::net::TcpListener;
-use tracing::{debug, warn};
+use tracing::{debug, info, warn};
 
 use crate::run::Shared;
 use crate::session::SessionKind;
@@ -64,7 +69,105 @@ fn response(status: StatusCode, content_type: &str, body: String) -> Response<Fu
     r
 }
 
+/// The `key=value` pairs of a query (names need no percent-decoding:
+/// anything but `A-Z a-z 0-9 _ - .` is refused by the callers).
+fn query_pairs(query: Option<&str>) -> Vec<(&str, &str)> {
+    query
+        .unwrap_or("")
+        .split('&')
+        .filter(|p| !p.is_empty())
+        .map(|p| p.split_once('=').unwrap_or((p, "")))
+        .collect()
+}
+
+fn json_response(status: StatusCode, body: Value) -> Response<Full<Bytes>> {
+    response(status, "application/json", format!("{body}\n"))
+}
+
+/// `/admin/pin` (see the module notes).
+fn pin(shared: &Shared, req: &Request<Incoming>) -> Response<Full<Bytes>> {
+    let config = shared.config();
+    if let Some(token) = config.admin.as_ref().and_then(|a| a.token.as_ref()) {
+        let given = req
+            .headers()
+            .get(hyper::header::AUTHORIZATION)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.strip_prefix("Bearer "));
+        let ok = given.is_some_and(|g| {
+            let (a, b) = (g.as_bytes(), token.expose().as_bytes());
+            a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+        });
+        if !ok {
+            return json_response(
+                StatusCode::UNAUTHORIZED,
+                json!({"error": "a valid Authorization: Bearer token is required"}),
+            );
+        }
+    }
+    let Some(engine) = shared.engine.as_ref() else {
+        return json_response(
+            StatusCode::NOT_FOUND,
+            json!({"error": "no network engine runs (no [[network]] configured)"}),
+        );
+    };
+    let pairs = query_pairs(req.uri().query());
+    let get = |k: &str| pairs.iter().find(|(key, _)| *key == k).map(|(_, v)| *v);
+    let known = |k: &str| matches!(k, "user" | "network");
+    if let Some((k, _)) = pairs.iter().find(|(k, _)| !known(k)) {
+        return json_response(
+            StatusCode::BAD_REQUEST,
+            json!({"error": format!("unknown parameter {k:?}")}),
+        );
+    }
+    let Some(user) = get("user").filter(|u| crate::config::is_name(u)) else {
+        return json_response(
+            StatusCode::BAD_REQUEST,
+            json!({"error": "user=NAME is required (A-Z a-z 0-9 _ - .)"}),
+        );
+    };
+    match *req.method() {
+        Method::POST => {
+            let Some(network) = get("network") else {
+                return json_response(
+                    StatusCode::BAD_REQUEST,
+                    json!({"error": "network=ID is required"}),
+                );
+            };
+            if !engine.networks().iter().any(|n| n == network) {
+                return json_response(
+                    StatusCode::NOT_FOUND,
+                    json!({"error": format!("unknown network {network:?}"), "networks": engine.networks()}),
+                );
+            }
+            engine.pin(user, network);
+            info!(user, network, "sessions of the user pinned to a network");
+            json_response(StatusCode::OK, json!({"user": user, "network": network}))
+        }
+        Method::DELETE => {
+            if get("network").is_some() {
+                return json_response(
+                    StatusCode::BAD_REQUEST,
+                    json!({"error": "DELETE takes only user=NAME"}),
+                );
+            }
+            let was = engine.unpin(user);
+            if was {
+                info!(user, "user unpinned");
+            }
+            json_response(StatusCode::OK, json!({"user": user, "was_pinned": was}))
+        }
+        _ => response(
+            StatusCode::METHOD_NOT_ALLOWED,
+            "text/plain",
+            "POST or DELETE\n".to_string(),
+        ),
+    }
+}
+
 fn route(shared: &Shared, req: Request<Incoming>) -> Response<Full<Bytes>> {
+    if req.uri().path() == "/admin/pin" {
+        return pin(shared, &req);
+    }
     if req.method() != Method::GET && req.method() != Method::HEAD {
         return response(
             StatusCode::METHOD_NOT_ALLOWED,
@@ -75,11 +178,11 @@ fn route(shared: &Shared, req: Request<Incoming>) -> Response<Full<Bytes>> {
     match req.uri().path() {
         "/metrics" => {
             let rovers: Vec<(String, u64)> = rovers_per_mount(shared);
-            response(
-                StatusCode::OK,
-                "text/plain; version=0.0.4",
-                crate::metrics::render(&shared.metrics, &shared.hub, &rovers),
-            )
+            let mut text = crate::metrics::render(&shared.metrics, &shared.hub, &rovers);
+            if let Some(engine) = &shared.engine {
+                engine.render_metrics(&mut text);
+            }
+            response(StatusCode::OK, "text/plain; version=0.0.4", text)
         }
         "/status" => response(
             StatusCode::OK,
@@ -107,6 +210,12 @@ fn rovers_per_mount(shared: &Shared) -> Vec<(String, u64)> {
         .collect()
 }
 
+/// Rovers listening to a station (the engine's tap is not a rover).
+fn rovers_of(shared: &Shared, h: &crate::hub::StationHandle) -> usize {
+    let taps = shared.engine.as_ref().map_or(0, |e| e.taps(&h.id));
+    h.receivers().saturating_sub(taps)
+}
+
 /// The `/status` document.
 pub fn status(shared: &Shared) -> Value {
     let config = shared.config();
@@ -130,7 +239,7 @@ pub fn status(shared: &Shared) -> Value {
                 "stalls": g(&s.stalls),
                 "last_frame_unix_ms": g(&s.last_frame_unix_ms),
                 "position_ecef_m": h.pos_ecef_m(),
-                "rovers": h.receivers(),
+                "rovers": rovers_of(shared, h),
             })
         })
         .collect();
@@ -175,6 +284,8 @@ pub fn status(shared: &Shared) -> Value {
         "mounts": mounts,
         "rovers": rovers,
         "uploads": uploads,
+        "engine": shared.engine.as_ref().map(|e| e.status_json()),
+        "pins": shared.engine.as_ref().map(|e| e.pins()).unwrap_or_default(),
     })
 }
 
@@ -196,7 +307,7 @@ fn page(shared: &Shared) -> String {
             h.stats.bytes.load(Ordering::Relaxed),
             h.stats.frames.load(Ordering::Relaxed),
             h.stats.crc_errors.load(Ordering::Relaxed),
-            h.receivers(),
+            rovers_of(shared, &h),
         ));
     }
     let mut mounts = String::new();

@@ -105,6 +105,9 @@ pub struct Engine {
     pub epoch_deadline: Duration,
     /// How far a late station's corrections may be extrapolated.
     pub max_extrapolation: Duration,
+    /// A `vrs` rover farther than this from every network's stations is
+    /// outside coverage (`max_distance_km`), metres.
+    pub max_distance_m: f64,
 }
 
 /// Log verbosity.
@@ -176,11 +179,23 @@ pub enum MountKind {
         networks: Vec<String>,
         /// Grid the virtual position is snapped to (0: no snapping).
         snap_m: f64,
+        /// A rover changes network only when the other network is this much
+        /// nearer (distance to its stations' polygon, `switch_margin_m`).
+        switch_margin_m: f64,
+        /// Shortest time a rover stays in a network before a switch
+        /// (`dwell_s`).
+        dwell: Duration,
+        /// 1006 and 1033 of the virtual station every this long
+        /// (`arp_interval_s`), besides the start and any change.
+        arp_interval: Duration,
     },
-    /// The nearest station, re-encoded, with hysteresis.
+    /// The nearest station, re-encoded, with hysteresis and a dwell time.
     Near {
         format: MsmFormat,
         hysteresis_m: f64,
+        /// Shortest time a rover stays on a station before a switch to a
+        /// nearer one (`dwell_s`).
+        dwell: Duration,
     },
 }
 

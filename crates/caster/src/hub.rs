@@ -4,16 +4,30 @@
 //! others back), its counters (bytes, frames, CRC failures, skipped bytes),
 //! up/down state, and what is known of it: position (configuration, else the
 //! last 1005/1006) and the last 1005/1006 frame, which the `near` mount
-//! sends right after switching a rover to this station.
+//! sends right after switching a rover to this station. Besides the frames
+//! as received, a station has one channel per re-encoded format (MSM7,
+//! MSM4) that `near` rovers listen to; it is filled only while someone
+//! listens ([`crate::batch::Reencoder`]).
+//!
+//! Relay rovers are not woken per epoch: the station's publisher writes each
+//! epoch straight into every relay rover's socket ([`RelaySlot`], one
+//! non-blocking `write` each, the `Arc` of the batch shared). Only a rover
+//! whose socket cannot take the whole epoch is handed the rest, and the
+//! epochs after it (a bounded queue that drops the oldest whole epochs), for
+//! its own task to finish within the lag limit — it never holds up the
+//! others.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, RwLock};
 use std::time::{SystemTime, UNIX_EPOCH};
 
-use tokio::sync::broadcast;
+use tokio::net::TcpStream;
+use tokio::sync::{broadcast, Notify};
 
-use crate::batch::Batch;
+use crate::batch::{format_index, Batch};
+use crate::config::MsmFormat;
+use crate::session::SessionInfo;
 
 /// Counters of one station (monotonic except `up`).
 #[derive(Debug, Default)]
@@ -29,6 +43,8 @@ pub struct StationStats {
     pub stalls: AtomicU64,
     /// Unix time in ms of the last frame, 0 = never.
     pub last_frame_unix_ms: AtomicU64,
+    /// Bytes the publisher wrote into relay rovers' sockets.
+    pub relay_bytes: AtomicU64,
 }
 
 /// One station as the rovers see it.
@@ -36,6 +52,8 @@ pub struct StationStats {
 pub struct StationHandle {
     pub id: String,
     tx: broadcast::Sender<Arc<Batch>>,
+    /// Re-encoded streams, by [`crate::batch::FORMATS`] index.
+    encoded_tx: [broadcast::Sender<Arc<Batch>>; 2],
     pub stats: StationStats,
     /// ECEF position from the configuration (fixed) or the stream.
     configured_pos_ecef_m: RwLock<Option<[f64; 3]>>,
@@ -46,22 +64,191 @@ pub struct StationHandle {
     msg_types: Mutex<BTreeMap<u16, u64>>,
     /// An upload session feeds this station now.
     pub upload_active: AtomicBool,
+    /// Relay rovers written to by [`StationHandle::publish`].
+    relay: Mutex<Vec<Arc<RelaySlot>>>,
+    /// Epochs a relay rover that fell behind may have queued.
+    queue_epochs: usize,
+}
+
+/// What the publisher did with one epoch for a relay rover.
+enum Offer {
+    /// Written whole (bytes).
+    Sent(usize),
+    /// Queued for the rover's task (after this many bytes were written).
+    Queued(usize),
+    /// The rover is gone.
+    Closed,
+}
+
+#[derive(Debug, Default)]
+struct SlotQueue {
+    /// The rover's task is finishing earlier epochs: new ones queue.
+    behind: bool,
+    /// The socket failed: nothing more is written.
+    closed: bool,
+    /// Epochs with the offset already written (only the first may have one).
+    queue: VecDeque<(Arc<Batch>, usize)>,
+    /// Whole epochs dropped from a full queue, not yet counted.
+    dropped: u64,
+}
+
+/// One relay rover's socket as the station's publisher sees it.
+#[derive(Debug)]
+pub struct RelaySlot {
+    pub stream: Arc<TcpStream>,
+    /// NTRIP 2.0: the chunked form of each batch.
+    chunked: bool,
+    inner: Mutex<SlotQueue>,
+    /// Woken when epochs are queued or the socket failed.
+    pub wake: Notify,
+    /// The rover's session: bytes written are counted there.
+    pub info: Arc<SessionInfo>,
+}
+
+/// The next thing a relay rover's task must do ([`RelaySlot::next`]).
+#[derive(Debug)]
+pub enum SlotWork {
+    /// Write the rest of this batch from this offset.
+    Write(Arc<Batch>, usize),
+    /// Nothing queued: the publisher writes again.
+    Idle,
+    /// The socket failed.
+    Closed,
+}
+
+impl RelaySlot {
+    pub fn new(stream: Arc<TcpStream>, chunked: bool, info: Arc<SessionInfo>) -> RelaySlot {
+        RelaySlot {
+            stream,
+            chunked,
+            inner: Mutex::new(SlotQueue::default()),
+            wake: Notify::new(),
+            info,
+        }
+    }
+
+    /// The bytes of a batch this rover gets.
+    pub fn bytes_of<'a>(&self, batch: &'a Batch) -> &'a [u8] {
+        if self.chunked {
+            &batch.chunked
+        } else {
+            &batch.bytes
+        }
+    }
+
+    fn offer(&self, batch: &Arc<Batch>, max_queue: usize) -> Offer {
+        let Ok(mut q) = self.inner.lock() else {
+            return Offer::Closed;
+        };
+        if q.closed {
+            return Offer::Closed;
+        }
+        if q.behind {
+            if q.queue.len() >= max_queue {
+                // Drop the oldest whole epoch (never one partly written).
+                let at = usize::from(q.queue.front().is_some_and(|f| f.1 > 0));
+                if q.queue.remove(at).is_some() {
+                    q.dropped += 1;
+                }
+            }
+            q.queue.push_back((batch.clone(), 0));
+            drop(q);
+            self.wake.notify_one();
+            return Offer::Queued(0);
+        }
+        let bytes = self.bytes_of(batch);
+        let sent = match self.stream.try_write(bytes) {
+            Ok(n) => n,
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => 0,
+            Err(_) => {
+                q.closed = true;
+                drop(q);
+                self.wake.notify_one();
+                return Offer::Closed;
+            }
+        };
+        if sent == bytes.len() {
+            return Offer::Sent(sent);
+        }
+        q.behind = true;
+        q.queue.push_back((batch.clone(), sent));
+        drop(q);
+        self.info.bytes.fetch_add(sent as u64, Ordering::Relaxed);
+        self.wake.notify_one();
+        Offer::Queued(sent)
+    }
+
+    /// Takes the next queued epoch; when none is left the publisher writes
+    /// again. Also returns the count of epochs dropped since the last call.
+    pub fn next(&self) -> (SlotWork, u64) {
+        let Ok(mut q) = self.inner.lock() else {
+            return (SlotWork::Closed, 0);
+        };
+        let dropped = std::mem::take(&mut q.dropped);
+        if q.closed {
+            return (SlotWork::Closed, dropped);
+        }
+        match q.queue.pop_front() {
+            Some((b, off)) => (SlotWork::Write(b, off), dropped),
+            None => {
+                q.behind = false;
+                (SlotWork::Idle, dropped)
+            }
+        }
+    }
+
+    /// Marks the rover gone: the publisher skips it from now on.
+    pub fn close(&self) {
+        if let Ok(mut q) = self.inner.lock() {
+            q.closed = true;
+            q.queue.clear();
+        }
+    }
 }
 
 impl StationHandle {
     /// A station with a broadcast ring of `capacity` batches.
     pub fn new(id: &str, pos_ecef_m: Option<[f64; 3]>, capacity: usize) -> StationHandle {
         let (tx, _) = broadcast::channel(capacity.max(1));
+        let encoded_tx = [
+            broadcast::channel(capacity.max(1)).0,
+            broadcast::channel(capacity.max(1)).0,
+        ];
         StationHandle {
             id: id.to_string(),
             tx,
+            encoded_tx,
             stats: StationStats::default(),
             configured_pos_ecef_m: RwLock::new(pos_ecef_m),
             learned_pos_ecef_m: RwLock::new(None),
             position_frame: Mutex::new(None),
             msg_types: Mutex::new(BTreeMap::new()),
             upload_active: AtomicBool::new(false),
+            relay: Mutex::new(Vec::new()),
+            queue_epochs: capacity.max(1),
         }
+    }
+
+    /// Adds a relay rover: it gets every epoch published from now on.
+    pub fn attach(&self, slot: Arc<RelaySlot>) {
+        if let Ok(mut r) = self.relay.lock() {
+            r.push(slot);
+        }
+    }
+
+    /// Removes a relay rover.
+    pub fn detach(&self, slot: &Arc<RelaySlot>) {
+        slot.close();
+        if let Ok(mut r) = self.relay.lock() {
+            if let Some(i) = r.iter().position(|s| Arc::ptr_eq(s, slot)) {
+                r.swap_remove(i);
+            }
+        }
+    }
+
+    /// Relay rovers attached now.
+    pub fn relay_rovers(&self) -> usize {
+        self.relay.lock().map(|r| r.len()).unwrap_or(0)
     }
 
     /// A new receiver of this station's batches (from the next one on).
@@ -69,16 +256,60 @@ impl StationHandle {
         self.tx.subscribe()
     }
 
-    /// Rovers listening now.
-    pub fn receivers(&self) -> usize {
-        self.tx.receiver_count()
+    /// A new receiver of this station's epochs re-encoded as `format`.
+    pub fn subscribe_format(&self, format: MsmFormat) -> broadcast::Receiver<Arc<Batch>> {
+        self.encoded_tx[format_index(format)].subscribe()
     }
 
-    /// Sends a batch to every rover of the station.
-    pub fn publish(&self, batch: Batch) {
+    /// Rovers (and other tasks) listening now: relay rovers, broadcast
+    /// receivers of the frames and of the re-encoded streams.
+    pub fn receivers(&self) -> usize {
+        self.relay_rovers()
+            + self.tx.receiver_count()
+            + self
+                .encoded_tx
+                .iter()
+                .map(|t| t.receiver_count())
+                .sum::<usize>()
+    }
+
+    /// Which re-encoded formats have listeners, by
+    /// [`crate::batch::FORMATS`] index.
+    pub fn formats_listened(&self) -> [bool; 2] {
+        [
+            self.encoded_tx[0].receiver_count() > 0,
+            self.encoded_tx[1].receiver_count() > 0,
+        ]
+    }
+
+    /// Sends a re-encoded batch to the rovers of `format`.
+    pub fn publish_format(&self, format: MsmFormat, batch: Batch) {
+        let _ = self.encoded_tx[format_index(format)].send(Arc::new(batch));
+    }
+
+    /// Sends a batch to every rover of the station: written into each relay
+    /// rover's socket now, and to the broadcast receivers. Returns the bytes
+    /// written to relay rovers.
+    pub fn publish(&self, batch: Batch) -> u64 {
         self.stats.batches.fetch_add(1, Ordering::Relaxed);
+        let batch = Arc::new(batch);
+        let mut written = 0u64;
+        if let Ok(relay) = self.relay.lock() {
+            for slot in relay.iter() {
+                match slot.offer(&batch, self.queue_epochs) {
+                    Offer::Sent(n) => {
+                        slot.info.bytes.fetch_add(n as u64, Ordering::Relaxed);
+                        written += n as u64;
+                    }
+                    Offer::Queued(n) => written += n as u64,
+                    Offer::Closed => {}
+                }
+            }
+        }
+        self.stats.relay_bytes.fetch_add(written, Ordering::Relaxed);
         // No receivers is not an error: nobody listens right now.
-        let _ = self.tx.send(Arc::new(batch));
+        let _ = self.tx.send(batch);
+        written
     }
 
     /// Records one CRC-valid frame.

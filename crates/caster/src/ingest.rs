@@ -3,11 +3,20 @@
 //! transfer coding, Basic authentication; RTCM 10410.1), a raw TCP stream, a
 //! recorded file paced at `rate_hz` epochs per second, and uploads into our
 //! caster (`SOURCE` / `POST`, served by [`crate::rover`] and pumped here).
+//! An NTRIP source with `gga = true` sends the station's position as an
+//! NMEA GGA sentence (cnrtk-proto's `Gga` writer) with the request (v1:
+//! right after the head, v2: `Ntrip-GGA`) and then every `gga_interval_s`
+//! in the stream, for upstream mounts that need a rover position.
+//!
+//! The `[limits]` a station task reads (stall timeout, back-off) come
+//! through a `watch` channel, so a reload reaches running tasks without
+//! restarting them.
 //!
 //! Bytes go through cnrtk-proto's `FrameScanner`: only whole CRC-valid
 //! frames are forwarded, garbage and CRC failures are counted and skipped,
 //! and the bytes of a frame cut by a lost connection are thrown away with
-//! the scanner. Frames are grouped per epoch ([`crate::batch`]). A lost or
+//! the scanner. Frames are grouped per epoch ([`crate::batch`]) and, while
+//! a `near` rover listens, re-encoded ([`crate::batch::Reencoder`]). A lost or
 //! silent (`stall_timeout`) source is retried with capped exponential
 //! back-off and jitter.
 
@@ -16,15 +25,18 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use cnrtk_gnss::coord::ecef_to_geodetic;
 use cnrtk_proto::chunked::ChunkedDecoder;
 use cnrtk_proto::frame::{FrameScanner, ScanStats};
+use cnrtk_proto::gga::Gga;
 use cnrtk_proto::ntrip::{self, Credentials, GetRequest, Parsed, ServerReply};
-use tokio::io::{AsyncRead, AsyncReadExt, AsyncWriteExt};
+use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use tokio::net::TcpStream;
+use tokio::sync::watch;
 use tokio_util::sync::CancellationToken;
 use tracing::{debug, info, warn, Instrument};
 
-use crate::batch::{Batch, EpochBatcher};
+use crate::batch::{Batch, EpochBatcher, Reencoder, FORMATS};
 use crate::config::{FileSource, Limits, NtripSource, NtripVersion, Source, Station, TcpSource};
 use crate::hub::StationHandle;
 
@@ -73,6 +85,10 @@ pub struct FrameSink {
     scanner: FrameScanner,
     batcher: EpochBatcher,
     counted: ScanStats,
+    /// Present while a re-encoded format of the station is listened to.
+    reencoder: Option<Box<Reencoder>>,
+    /// The formats listened to during the current read.
+    active: [bool; 2],
 }
 
 impl FrameSink {
@@ -82,6 +98,8 @@ impl FrameSink {
             scanner: FrameScanner::new(),
             batcher: EpochBatcher::new(),
             counted: ScanStats::default(),
+            reencoder: None,
+            active: [false; 2],
         }
     }
 
@@ -90,8 +108,17 @@ impl FrameSink {
         let s = &self.station.stats;
         s.bytes.fetch_add(bytes.len() as u64, Ordering::Relaxed);
         self.scanner.push(bytes);
+        self.active = self.station.formats_listened();
+        if self.active.iter().any(|&a| a) {
+            self.reencoder.get_or_insert_with(Default::default);
+        } else {
+            self.reencoder = None;
+        }
         while let Some(frame) = self.scanner.next_frame() {
             self.station.saw_frame(frame.msg_type, &frame.raw);
+            if let Some(r) = self.reencoder.as_mut() {
+                r.push(&frame, self.active, now);
+            }
             if let Some(batch) = self.batcher.push(frame.msg_type, &frame.raw, now) {
                 self.publish(batch);
             }
@@ -102,8 +129,17 @@ impl FrameSink {
         }
     }
 
-    fn publish(&self, batch: Batch) {
+    fn publish(&mut self, batch: Batch) {
         self.station.stats.up.store(true, Ordering::Relaxed);
+        if let Some(r) = self.reencoder.as_mut() {
+            let position = self.station.position_frame();
+            let encoded = r.finish(self.active, position.as_deref(), batch.received);
+            for (format, b) in FORMATS.iter().zip(encoded) {
+                if let Some(b) = b {
+                    self.station.publish_format(*format, b);
+                }
+            }
+        }
         self.station.publish(batch);
     }
 
@@ -148,13 +184,15 @@ impl FrameSink {
 }
 
 /// Reads `reader` into `sink` until it ends, stalls or `cancel` fires.
-/// `chunked` decodes an HTTP chunked body first.
+/// `chunked` decodes an HTTP chunked body first. The stall timeout is read
+/// from `limits` as it is now (a reload shortens or lengthens a running
+/// wait).
 pub async fn pump<R: AsyncRead + Unpin>(
     reader: &mut R,
     leftover: &[u8],
     mut chunked: Option<ChunkedDecoder>,
     sink: &mut FrameSink,
-    stall_timeout: Duration,
+    mut limits: watch::Receiver<Limits>,
     cancel: &CancellationToken,
 ) -> Result<(), IngestError> {
     let mut buf = vec![0u8; READ_BUF];
@@ -177,7 +215,9 @@ pub async fn pump<R: AsyncRead + Unpin>(
         return Err(IngestError::Closed);
     }
     let mut last_data = Instant::now();
+    let mut limits_alive = true;
     loop {
+        let stall_timeout = limits.borrow().stall_timeout;
         let wait = if sink.holds_open_epoch() {
             EPOCH_IDLE
         } else {
@@ -185,6 +225,10 @@ pub async fn pump<R: AsyncRead + Unpin>(
         };
         tokio::select! {
             _ = cancel.cancelled() => return Ok(()),
+            r = limits.changed(), if limits_alive => {
+                // New limits: compute the wait again.
+                limits_alive = r.is_ok();
+            }
             r = tokio::time::timeout(wait, reader.read(&mut buf)) => match r {
                 Err(_) => {
                     if sink.holds_open_epoch() {
@@ -240,6 +284,43 @@ impl Backoff {
     pub fn reset(&mut self) {
         self.step = self.min;
     }
+
+    /// New bounds (a reload); the current step is kept within them.
+    pub fn set_bounds(&mut self, min: Duration, max: Duration) {
+        self.min = min;
+        self.max = max.max(min);
+        self.step = self.step.clamp(self.min, self.max);
+    }
+}
+
+/// The GGA sentence of a position now (UTC time of day of the wall clock).
+pub fn gga_sentence(pos_ecef_m: [f64; 3]) -> String {
+    let tod_s = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+        % 86_400.0;
+    Gga::from_position(ecef_to_geodetic(pos_ecef_m), tod_s).to_sentence()
+}
+
+/// Writes the GGA of `pos_ecef_m` every `interval` (the first one after
+/// `interval`: the request carried one); never returns. A failed write
+/// stops the writing, the reader then sees the connection end.
+async fn send_gga<W: AsyncWrite + Unpin>(writer: &mut W, gga: Option<([f64; 3], Duration)>) {
+    if let Some((pos, interval)) = gga {
+        let mut tick = tokio::time::interval_at(tokio::time::Instant::now() + interval, interval);
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        loop {
+            tick.tick().await;
+            if writer
+                .write_all(gga_sentence(pos).as_bytes())
+                .await
+                .is_err()
+            {
+                break;
+            }
+        }
+    }
+    std::future::pending::<()>().await
 }
 
 async fn connect(host: &str, port: u16) -> Result<TcpStream, IngestError> {
@@ -256,7 +337,10 @@ async fn connect(host: &str, port: u16) -> Result<TcpStream, IngestError> {
 
 /// Connects to an upstream caster and reads its answer; returns the stream,
 /// the bytes after the head, and whether the body is chunked.
-async fn ntrip_connect(src: &NtripSource) -> Result<(TcpStream, Vec<u8>, bool), IngestError> {
+async fn ntrip_connect(
+    src: &NtripSource,
+    gga: Option<&str>,
+) -> Result<(TcpStream, Vec<u8>, bool), IngestError> {
     let mut stream = connect(&src.host, src.port).await?;
     let creds = src
         .user
@@ -274,7 +358,7 @@ async fn ntrip_connect(src: &NtripSource) -> Result<(TcpStream, Vec<u8>, bool), 
             host: &host,
             mount: &src.mount,
             credentials: creds.as_ref(),
-            gga: None,
+            gga,
             user_agent: ntrip::AGENT,
         },
     )?;
@@ -363,14 +447,18 @@ async fn run_file(
 pub async fn run_station(
     station: Station,
     handle: Arc<StationHandle>,
-    limits: Limits,
+    mut limits: watch::Receiver<Limits>,
     cancel: CancellationToken,
 ) {
     let span = tracing::info_span!("station", station = %station.id);
     async move {
-        let mut backoff = Backoff::new(limits.reconnect_backoff_min, limits.reconnect_backoff_max);
+        let bounds = |l: &Limits| (l.reconnect_backoff_min, l.reconnect_backoff_max);
+        let (min, max) = bounds(&limits.borrow_and_update());
+        let mut backoff = Backoff::new(min, max);
         let mut sink = FrameSink::new(handle.clone());
         loop {
+            let (min, max) = bounds(&limits.borrow_and_update());
+            backoff.set_bounds(min, max);
             let frames_before = handle.stats.frames.load(Ordering::Relaxed);
             let result = match &station.source {
                 Source::Upload(_) => return,
@@ -379,13 +467,19 @@ pub async fn run_station(
                     run_file(f, &mut sink, &cancel).await
                 }
                 Source::Tcp(TcpSource { host, port }) => {
-                    session(&cancel, &handle, &mut sink, &limits, async {
+                    session(&cancel, &handle, &mut sink, &limits, None, async {
                         connect(host, *port).await.map(|s| (s, Vec::new(), false))
                     })
                     .await
                 }
                 Source::Ntrip(n) => {
-                    session(&cancel, &handle, &mut sink, &limits, ntrip_connect(n)).await
+                    let gga = n
+                        .gga_interval
+                        .zip(station.position_ecef_m)
+                        .map(|(interval, pos)| (pos, interval));
+                    let first = gga.map(|(pos, _)| gga_sentence(pos));
+                    let connecting = ntrip_connect(n, first.as_deref());
+                    session(&cancel, &handle, &mut sink, &limits, gga, connecting).await
                 }
             };
             sink.source_lost(Instant::now());
@@ -405,6 +499,8 @@ pub async fn run_station(
             if handle.stats.frames.load(Ordering::Relaxed) > frames_before {
                 backoff.reset();
             }
+            let (min, max) = bounds(&limits.borrow_and_update());
+            backoff.set_bounds(min, max);
             let wait = backoff.next_wait();
             match &result {
                 Err(IngestError::Stalled(_)) => {
@@ -414,9 +510,13 @@ pub async fn run_station(
                 Err(e) => warn!(error = %e, wait_s = wait.as_secs_f64(), "station source lost"),
                 Ok(()) => {}
             }
+            let mut changed = limits.clone();
             tokio::select! {
                 _ = cancel.cancelled() => return,
                 _ = tokio::time::sleep(wait) => {}
+                // New back-off limits: the wait is drawn again from them
+                // (a reload shortens a long wait at once).
+                Ok(()) = changed.changed() => {}
             }
         }
     }
@@ -428,7 +528,8 @@ async fn session(
     cancel: &CancellationToken,
     handle: &StationHandle,
     sink: &mut FrameSink,
-    limits: &Limits,
+    limits: &watch::Receiver<Limits>,
+    gga: Option<([f64; 3], Duration)>,
     connecting: impl std::future::Future<Output = Result<(TcpStream, Vec<u8>, bool), IngestError>>,
 ) -> Result<(), IngestError> {
     let (mut stream, leftover, chunked) = tokio::select! {
@@ -438,15 +539,11 @@ async fn session(
     handle.stats.connects.fetch_add(1, Ordering::Relaxed);
     info!("station connected");
     let dec = chunked.then(ChunkedDecoder::new);
-    let r = pump(
-        &mut stream,
-        &leftover,
-        dec,
-        sink,
-        limits.stall_timeout,
-        cancel,
-    )
-    .await;
+    let (mut rd, mut wr) = stream.split();
+    let r = tokio::select! {
+        r = pump(&mut rd, &leftover, dec, sink, limits.clone(), cancel) => r,
+        _ = send_gga(&mut wr, gga) => Ok(()),
+    };
     debug!("station session ended");
     r
 }

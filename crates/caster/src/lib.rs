@@ -1,12 +1,15 @@
 //! cnrtk-caster: the library behind the `cnrtkd` daemon — configuration,
 //! the runtime ([`run`]: listeners, station ingest, epoch broadcast, rover
 //! sessions, mountpoints, admin HTTP), signals and systemd notification.
-//! The network engine driver plugs in behind the `vrs` mounts later.
+//! The network engine runs on its own thread ([`engine_task`]) and feeds
+//! the `vrs` mounts ([`vrs`], network choice in [`coverage`]).
 
 pub mod admin;
 pub mod auth;
 pub mod batch;
 pub mod config;
+pub mod coverage;
+pub mod engine_task;
 pub mod hub;
 pub mod ingest;
 pub mod logging;
@@ -17,5 +20,6 @@ pub mod rover;
 pub mod run;
 pub mod session;
 pub mod signals;
+pub mod vrs;
 
 pub use run::{run, Listeners, RunError, Settings};

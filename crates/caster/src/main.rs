@@ -2,8 +2,11 @@
 //! configuration (exit 0, or every problem and exit 64 = EX_USAGE as in
 //! DESIGN.md §4); `--config FILE` validates it, binds the listeners (exit 69 =
 //! EX_UNAVAILABLE if one cannot be bound) and runs the caster until SIGTERM or
-//! SIGINT (exit 0 after draining); SIGHUP reloads the file. `--demo` is not
-//! built yet.
+//! SIGINT (exit 0 after draining); SIGHUP reloads the file. `--demo` runs
+//! the self-contained demo ([`demo`]: simulated stations streaming into the
+//! caster over loopback, a VRS mount, a printed rover command).
+
+mod demo;
 
 use std::path::Path;
 use std::process::ExitCode;
@@ -17,7 +20,10 @@ const EXIT_UNAVAILABLE: u8 = 69;
 
 const USAGE: &str = "usage: cnrtkd --config FILE        run the caster with this configuration
        cnrtkd --check-config FILE  validate a configuration: exit 0, or print every problem and exit 64
-       cnrtkd --demo               run a self-contained demo
+       cnrtkd --demo [--listen IP:PORT] [--admin IP:PORT] [--speed X]
+                                   run a self-contained demo (simulated stations, a VRS
+                                   mount; defaults 127.0.0.1:2101, admin 127.0.0.1:8080,
+                                   real time) and print the rover command to try
        cnrtkd --help | --version
 
 Passwords and tokens come from the environment variables named by the
@@ -26,7 +32,7 @@ configuration's *_env keys; see docs/config.md.";
 enum Mode<'a> {
     Run(&'a str),
     Check(&'a str),
-    Demo,
+    Demo(demo::DemoOptions),
     Help,
     Version,
 }
@@ -36,7 +42,10 @@ fn parse_args(args: &[String]) -> Result<Mode<'_>, String> {
     let mode = match it.next().map(String::as_str) {
         Some("--config") => Mode::Run(it.next().ok_or("--config needs a FILE")?),
         Some("--check-config") => Mode::Check(it.next().ok_or("--check-config needs a FILE")?),
-        Some("--demo") => Mode::Demo,
+        Some("--demo") => {
+            let rest: Vec<String> = it.cloned().collect();
+            return demo::DemoOptions::parse(&rest).map(Mode::Demo);
+        }
         Some("-h" | "--help") => Mode::Help,
         Some("-V" | "--version") => Mode::Version,
         Some(other) => return Err(format!("unknown argument {other:?}")),
@@ -76,10 +85,7 @@ fn main() -> ExitCode {
             println!("cnrtkd {}", env!("CARGO_PKG_VERSION"));
             ExitCode::SUCCESS
         }
-        Mode::Demo => {
-            println!("cnrtkd --demo: not yet available (the caster runtime and the demo are not built yet)");
-            ExitCode::SUCCESS
-        }
+        Mode::Demo(opts) => demo::run(opts),
         Mode::Check(path) => match load(path) {
             Ok(config) => {
                 println!("{path}: configuration OK: {}", config.summary());

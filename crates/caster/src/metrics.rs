@@ -168,12 +168,22 @@ pub fn render(m: &Metrics, hub: &Hub, rovers_per_mount: &[(String, u64)]) -> Str
             &m.reloads_rejected,
         ),
     ];
+    let stations = hub.all();
+    // Relay rovers' bytes are counted per station by its publisher.
+    let relay_bytes: u64 = stations
+        .iter()
+        .map(|s| s.stats.relay_bytes.load(Ordering::Relaxed))
+        .sum();
     for (name, help, c) in counters {
         header(&mut out, name, "counter", help);
-        let _ = writeln!(out, "{name} {}", g(c));
+        let extra = if std::ptr::eq(c, &m.rover_bytes_sent) {
+            relay_bytes
+        } else {
+            0
+        };
+        let _ = writeln!(out, "{name} {}", g(c) + extra);
     }
 
-    let stations = hub.all();
     type Field = fn(&crate::hub::StationStats) -> &AtomicU64;
     let per_station: [(&str, &str, &str, Field); 7] = [
         (

@@ -2,33 +2,41 @@
 //! sourcetable (NTRIP 2.0, RTCM 10410.1 §2.3: `STR`, `CAS`, `NET` records)
 //! built from the configuration and the live station state.
 //!
-//! Kinds: `station` relays one station's frames unchanged; `near` relays the
-//! nearest up station to the rover's GGA position, switching only when
-//! another station is `hysteresis_m` nearer and the current one has been
-//! served for [`NEAR_MIN_DWELL`], and sends the new station's 1005/1006
-//! right after a switch; `vrs` is answered 503 until the network engine is
-//! wired in (the [`MountPlan`] gets a variant carrying its feed then).
+//! Kinds: `station` relays one station's frames unchanged; `near` serves the
+//! nearest up station to the rover's GGA position re-encoded as the mount's
+//! `format` (MSM7 or MSM4, ephemerides passed through; see
+//! [`crate::batch::Reencoder`]), switching only when another station is
+//! `hysteresis_m` nearer and the current one has been served for `dwell_s`,
+//! and sends the new station's 1005/1006 right after a switch; `vrs` serves
+//! each rover a virtual reference station from the network engine
+//! ([`crate::vrs`]).
 
 use std::time::{Duration, Instant};
 
 use cnrtk_gnss::coord::ecef_to_geodetic;
+use cnrtk_gnss::System;
+use cnrtk_proto::message::{is_ephemeris, is_station};
+use cnrtk_proto::msm::{msm_msg_type, msm_type, MsmKind};
 use cnrtk_proto::sourcetable::{
     Authentication, CasRecord, NetRecord, Record, Sourcetable, StrRecord,
 };
 
-use crate::config::{Config, MountKind};
+use crate::config::{Config, MountKind, MsmFormat};
 use crate::hub::{Hub, StationHandle};
-
-/// Shortest time a `near` rover stays on a station before switching.
-pub const NEAR_MIN_DWELL: Duration = Duration::from_secs(30);
 
 /// How a mount is served.
 #[derive(Debug, Clone, PartialEq)]
 pub enum MountPlan {
     /// Relay this station.
     Relay { station: String },
-    /// Relay the nearest up station.
-    Near { hysteresis_m: f64 },
+    /// The nearest up station, re-encoded as `format`.
+    Near {
+        hysteresis_m: f64,
+        dwell: Duration,
+        format: MsmFormat,
+    },
+    /// A virtual reference station per rover ([`crate::vrs`]).
+    Vrs(crate::vrs::VrsPlan),
     /// Not served yet: answered 503 with this body.
     Unavailable { reason: &'static str },
 }
@@ -39,12 +47,20 @@ pub fn plan(kind: &MountKind) -> MountPlan {
         MountKind::Station { station } => MountPlan::Relay {
             station: station.clone(),
         },
-        MountKind::Near { hysteresis_m, .. } => MountPlan::Near {
+        MountKind::Near {
+            hysteresis_m,
+            dwell,
+            format,
+        } => MountPlan::Near {
             hysteresis_m: *hysteresis_m,
+            dwell: *dwell,
+            format: *format,
         },
-        MountKind::Vrs { .. } => MountPlan::Unavailable {
-            reason:
-                "this vrs mount is configured but the network engine is not running in this build",
+        MountKind::Vrs { .. } => match crate::vrs::VrsPlan::of(kind) {
+            Some(p) => MountPlan::Vrs(p),
+            None => MountPlan::Unavailable {
+                reason: "this vrs mount cannot be served",
+            },
         },
     }
 }
@@ -135,6 +151,30 @@ pub fn near_candidates(
         .collect()
 }
 
+/// The message types a re-encoded stream of stations sending `types` holds:
+/// observation messages become the `format` MSM of their system; other
+/// messages pass through only if they are ephemerides or station messages.
+fn reencoded_types(types: &[(u16, u64)], format: MsmFormat) -> Vec<(u16, u64)> {
+    let kind = match format {
+        MsmFormat::Msm7 => MsmKind::Msm7,
+        MsmFormat::Msm4 => MsmKind::Msm4,
+    };
+    types
+        .iter()
+        .filter_map(|&(t, n)| {
+            let system = match t {
+                1001..=1004 => Some(System::Gps),
+                1009..=1012 => Some(System::Glonass),
+                _ => msm_type(t).map(|(s, _)| s),
+            };
+            match system {
+                Some(s) => Some((msm_msg_type(s, kind), n)),
+                None => (is_ephemeris(t) || is_station(t)).then_some((t, n)),
+            }
+        })
+        .collect()
+}
+
 fn nav_systems(types: &[(u16, u64)]) -> String {
     let mut systems = Vec::new();
     let mut add = |name: &'static str| {
@@ -196,6 +236,9 @@ pub fn sourcetable(config: &Config, hub: &Hub, host: &str, port: u16) -> String 
                 });
                 let mut types: Vec<(u16, u64)> =
                     stations.iter().flat_map(|s| s.msg_types()).collect();
+                if let MountKind::Near { format, .. } = &mount.kind {
+                    types = reencoded_types(&types, *format);
+                }
                 types.sort_unstable();
                 types.dedup_by_key(|t| t.0);
                 (

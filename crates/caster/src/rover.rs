@@ -7,11 +7,14 @@
 //! address, per user) and a handshake timeout guard against floods and
 //! slowloris clients.
 //!
-//! A rover gets one write per epoch batch. Its queue is bounded: the
-//! station's broadcast ring (a rover that falls behind it skips the stale
-//! epochs) and a socket send buffer of `rover_queue_bytes`; a rover still
-//! behind `rover_max_lag` is disconnected and counted, without slowing any
-//! other. GGA arrives in the `Ntrip-GGA` header or as lines in the stream;
+//! A rover gets one write per epoch batch. A relay rover's epochs are
+//! written into its socket by the station's publisher
+//! ([`crate::hub::RelaySlot`]); its task wakes only to read GGA lines or to
+//! finish epochs the socket could not take at once. A `near` rover's task
+//! reads the re-encoded broadcast of its station. Either queue is bounded
+//! (a socket send buffer of `rover_queue_bytes` / 2, and a ring or queue
+//! of epochs that drops the stale ones); a rover still behind
+//! `rover_max_lag` is disconnected and counted, without slowing any other. GGA arrives in the `Ntrip-GGA` header or as lines in the stream;
 //! a malformed one is counted and the session kept.
 
 use std::net::SocketAddr;
@@ -32,10 +35,10 @@ use tracing::{debug, info, warn, Instrument};
 
 use crate::auth::AuthOutcome;
 use crate::config::{Source, User};
-use crate::hub::{unix_ms, StationHandle};
+use crate::hub::{unix_ms, RelaySlot, SlotWork, StationHandle};
 use crate::ingest::{pump, FrameSink};
 use crate::metrics::Metrics;
-use crate::mount::{near_candidates, plan, Candidate, MountPlan, NearSelector, NEAR_MIN_DWELL};
+use crate::mount::{near_candidates, plan, Candidate, MountPlan, NearSelector};
 use crate::run::Shared;
 use crate::session::{ConnGuard, SessionInfo, SessionKind};
 
@@ -331,6 +334,13 @@ async fn rover(
     drop(cfg);
     // The span is entered only around the session's log events, not on
     // every poll of its (hot) loop.
+    if let MountPlan::Vrs(vrs) = plan {
+        crate::vrs::serve(
+            stream, peer, shared, req, leftover, mount, user_name, vrs, span,
+        )
+        .await;
+        return;
+    }
     rover_session(
         stream, peer, shared, req, leftover, mount, user_name, plan, span,
     )
@@ -339,7 +349,7 @@ async fn rover(
 
 /// GGA lines from a rover's stream.
 #[derive(Debug, Default)]
-struct GgaLines {
+pub(crate) struct GgaLines {
     line: Vec<u8>,
     overflow: bool,
 }
@@ -347,7 +357,7 @@ struct GgaLines {
 impl GgaLines {
     /// Feeds bytes; returns the last valid position (ECEF) among the lines
     /// completed by them.
-    fn push(&mut self, bytes: &[u8], metrics: &Metrics) -> Option<[f64; 3]> {
+    pub(crate) fn push(&mut self, bytes: &[u8], metrics: &Metrics) -> Option<[f64; 3]> {
         let mut pos = None;
         for &b in bytes {
             if b == b'\n' || b == b'\r' {
@@ -369,7 +379,7 @@ impl GgaLines {
 }
 
 /// Parses one line if it holds a sentence (from its `$`).
-fn line_gga(line: &[u8], metrics: &Metrics) -> Option<[f64; 3]> {
+pub(crate) fn line_gga(line: &[u8], metrics: &Metrics) -> Option<[f64; 3]> {
     let start = line.iter().position(|&b| b == b'$')?;
     let sentence = &line[start..];
     match Gga::parse(sentence) {
@@ -425,23 +435,17 @@ async fn rover_session(
     let metrics = shared.metrics.clone();
     let _ = socket2::SockRef::from(&stream)
         .set_send_buffer_size((limits.rover_queue_bytes / 2).max(4096));
-    // A relay rover listens before it is told the stream starts, so it gets
-    // every epoch published after its `200`.
-    let mut early = match &plan {
-        MountPlan::Relay { station } => shared.hub.get(station).map(|h| {
-            let rx = h.subscribe();
-            (h, rx)
-        }),
+    let relay = match &plan {
+        MountPlan::Relay { station } => match shared.hub.get(station) {
+            Some(h) => Some(h),
+            None => return,
+        },
         _ => None,
     };
+    // The proto writer owns the reply: `ICY 200 OK\r\n` and the data right
+    // after it (v1), or the HTTP/1.1 head of a chunked body (v2).
     let mut out = Vec::new();
-    match req.version {
-        // NTRIP 1.0 data follows the status line directly (as RTKLIB's and
-        // BKG's casters answer); RTKLIB's client would take the blank line
-        // the proto writer adds as stream data.
-        NtripVersion::V1 => out.extend_from_slice(b"ICY 200 OK\r\n"),
-        NtripVersion::V2 => ntrip::write_reply(&mut out, req.version, Role::Rover, &Reply::Stream),
-    }
+    ntrip::write_reply(&mut out, req.version, Role::Rover, &Reply::Stream);
     if stream.write_all(&out).await.is_err() {
         return;
     }
@@ -467,13 +471,40 @@ async fn rover_session(
     if let Some(p) = gga.push(&leftover, &metrics) {
         pos = Some(p);
     }
+    if let Some(handle) = relay {
+        let _ = pos;
+        span.in_scope(|| info!(station = %handle.id, "rover connected"));
+        if let Ok(mut s) = info.station.lock() {
+            *s = Some(handle.id.clone());
+        }
+        let reason = relay_session(stream, &handle, &info, gga, &limits, v2, &metrics).await;
+        let _enter = span.enter();
+        if reason == "rover lagging" {
+            warn!(
+                max_lag_s = limits.rover_max_lag.as_secs_f64(),
+                "rover disconnected: lagging"
+            );
+        } else {
+            info!(
+                reason,
+                bytes = info.bytes.load(Ordering::Relaxed),
+                "rover disconnected"
+            );
+        }
+        drop(guard);
+        return;
+    }
     let (mut rd, mut wr) = stream.split();
     let mut buf = [0u8; 512];
     let mut selector = None;
     let handle = match &plan {
-        MountPlan::Relay { .. } => early.as_ref().map(|(h, _)| h.clone()),
-        MountPlan::Near { hysteresis_m } => {
-            let mut sel = NearSelector::new(*hysteresis_m, NEAR_MIN_DWELL);
+        MountPlan::Relay { .. } => None,
+        MountPlan::Near {
+            hysteresis_m,
+            dwell,
+            ..
+        } => {
+            let mut sel = NearSelector::new(*hysteresis_m, *dwell);
             let deadline = tokio::time::Instant::now() + limits.gga_timeout;
             let mut chosen = None;
             loop {
@@ -498,7 +529,7 @@ async fn rover_session(
             selector = Some(sel);
             chosen
         }
-        MountPlan::Unavailable { .. } => None,
+        MountPlan::Unavailable { .. } | MountPlan::Vrs(_) => None,
     };
     let Some(mut handle) = handle else {
         return;
@@ -507,10 +538,16 @@ async fn rover_session(
     if let Ok(mut s) = info.station.lock() {
         *s = Some(handle.id.clone());
     }
-    let mut rx = match early.take() {
-        Some((_, rx)) => rx,
-        None => handle.subscribe(),
+    // A `near` rover gets the station re-encoded as the mount's format.
+    let format = match &plan {
+        MountPlan::Near { format, .. } => Some(*format),
+        _ => None,
     };
+    let subscribe = |h: &StationHandle| match format {
+        Some(f) => h.subscribe_format(f),
+        None => h.subscribe(),
+    };
+    let mut rx = subscribe(&handle);
     let mut send_position = selector.is_some();
     let max_lag = limits.rover_max_lag;
     let mut reason = "rover closed";
@@ -596,7 +633,7 @@ async fn rover_session(
                             Metrics::inc(&metrics.near_switches);
                             span.in_scope(|| info!(from = %handle.id, station = %next.id, "near rover switched station"));
                             handle = next;
-                            rx = handle.subscribe();
+                            rx = subscribe(&handle);
                             send_position = true;
                             if let Ok(mut s) = info.station.lock() {
                                 *s = Some(handle.id.clone());
@@ -624,6 +661,101 @@ async fn rover_session(
         );
     }
     drop(guard);
+}
+
+/// Writes all of `bytes` through a shared socket.
+async fn write_all_shared(stream: &TcpStream, mut bytes: &[u8]) -> std::io::Result<()> {
+    while !bytes.is_empty() {
+        stream.writable().await?;
+        match stream.try_write(bytes) {
+            Ok(n) => bytes = &bytes[n..],
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(())
+}
+
+/// A relay rover after its `200`: attached to the station's publisher,
+/// which writes each epoch into its socket; this task only reads GGA lines,
+/// and finishes the epochs its socket could not take at once, within the
+/// lag limit. Returns why the session ended.
+async fn relay_session(
+    stream: TcpStream,
+    handle: &Arc<StationHandle>,
+    info: &Arc<SessionInfo>,
+    mut gga: GgaLines,
+    limits: &crate::config::Limits,
+    v2: bool,
+    metrics: &Arc<Metrics>,
+) -> &'static str {
+    let stream = Arc::new(stream);
+    let slot = Arc::new(RelaySlot::new(stream.clone(), v2, info.clone()));
+    handle.attach(slot.clone());
+    let kick = info.kick.clone();
+    let max_lag = limits.rover_max_lag;
+    let mut buf = [0u8; 512];
+    let reason = 'session: loop {
+        tokio::select! {
+            biased;
+            _ = kick.cancelled() => break "session ended by the caster",
+            _ = slot.wake.notified() => loop {
+                let (work, dropped) = slot.next();
+                if dropped > 0 {
+                    metrics.rover_epochs_dropped.fetch_add(dropped, Ordering::Relaxed);
+                }
+                let (batch, offset) = match work {
+                    SlotWork::Idle => break,
+                    SlotWork::Closed => break 'session "rover closed",
+                    SlotWork::Write(b, o) => (b, o),
+                };
+                let age = batch.received.elapsed();
+                if age > max_lag {
+                    Metrics::inc(&metrics.rover_lag_disconnects);
+                    break 'session "rover lagging";
+                }
+                let rest = &slot.bytes_of(&batch)[offset..];
+                tokio::select! {
+                    biased;
+                    _ = kick.cancelled() => break 'session "session ended by the caster during a write",
+                    r = tokio::time::timeout(max_lag - age, write_all_shared(&stream, rest)) => match r {
+                        Ok(Ok(())) => {
+                            info.bytes.fetch_add(rest.len() as u64, Ordering::Relaxed);
+                            metrics.rover_bytes_sent.fetch_add(rest.len() as u64, Ordering::Relaxed);
+                        }
+                        Ok(Err(_)) => break 'session "rover closed",
+                        Err(_) => {
+                            Metrics::inc(&metrics.rover_lag_disconnects);
+                            break 'session "rover lagging";
+                        }
+                    },
+                }
+            },
+            r = stream.readable() => {
+                if r.is_err() {
+                    break "rover closed";
+                }
+                match stream.try_read(&mut buf) {
+                    Ok(0) => break "rover closed",
+                    Ok(n) => {
+                        // A relay mount needs no position; GGA is only counted.
+                        let _ = gga.push(&buf[..n], metrics);
+                    }
+                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {}
+                    Err(_) => break "rover closed",
+                }
+            }
+        }
+    };
+    handle.detach(&slot);
+    if v2 && reason == "session ended by the caster" {
+        let _ = tokio::time::timeout(
+            Duration::from_millis(500),
+            write_all_shared(&stream, b"0\r\n\r\n"),
+        )
+        .await;
+    }
+    reason
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -699,7 +831,6 @@ async fn upload(
         kick: shared.shutdown.child_token(),
     });
     let span = tracing::info_span!("station", station = %station_id, peer = %peer);
-    let stall = cfg.limits.stall_timeout;
     drop(cfg);
     async {
         info!("station upload started");
@@ -711,7 +842,7 @@ async fn upload(
             &leftover,
             dec,
             &mut sink,
-            stall,
+            shared.limits(),
             &guard.info.kick,
         )
         .await;

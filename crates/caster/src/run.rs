@@ -13,13 +13,13 @@ use std::sync::{Arc, RwLock};
 use std::time::{Duration, Instant};
 
 use tokio::net::TcpListener;
-use tokio::sync::mpsc;
+use tokio::sync::{mpsc, watch};
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 use tracing::{error, info, warn};
 
 use crate::auth::Authenticator;
-use crate::config::{Config, MountKind, Source, Station};
+use crate::config::{Config, Limits, MountKind, Source, Station};
 use crate::hub::{Hub, StationHandle};
 use crate::metrics::Metrics;
 use crate::session::{ConnCounters, SessionKind, Sessions};
@@ -97,6 +97,11 @@ pub struct Shared {
     pub ntrip_addr: SocketAddr,
     /// Ingest tasks' tokens, by station id.
     station_tasks: std::sync::Mutex<BTreeMap<String, CancellationToken>>,
+    /// The network engine thread (`None` without networks).
+    pub engine: Option<Arc<crate::engine_task::EngineService>>,
+    /// The `[limits]` in force, watched by running station and upload
+    /// tasks (a reload reaches them without a restart).
+    limits: watch::Sender<Limits>,
 }
 
 impl Shared {
@@ -106,6 +111,11 @@ impl Shared {
             Ok(c) => c.clone(),
             Err(poisoned) => poisoned.into_inner().clone(),
         }
+    }
+
+    /// A watch of the `[limits]` in force.
+    pub fn limits(&self) -> watch::Receiver<Limits> {
+        self.limits.subscribe()
     }
 
     /// The broadcast ring size for the rover queue limit (epochs of ~2 kB).
@@ -142,7 +152,7 @@ impl Shared {
         self.tracker.spawn(crate::ingest::run_station(
             station.clone(),
             handle,
-            config.limits.clone(),
+            self.limits(),
             token,
         ));
     }
@@ -167,6 +177,12 @@ impl Shared {
         if let Ok(mut c) = self.config.write() {
             *c = Arc::new(new.clone());
         }
+        // Running station and upload tasks read their limits from here.
+        self.limits.send_if_modified(|l| {
+            let changed = *l != new.limits;
+            *l = new.limits.clone();
+            changed
+        });
         // Stations.
         for (id, st) in &old.stations {
             match new.stations.get(id) {
@@ -252,9 +268,14 @@ pub async fn run(
         started: Instant::now(),
         ntrip_addr,
         station_tasks: std::sync::Mutex::new(BTreeMap::new()),
+        limits: watch::channel(config.limits.clone()).0,
+        engine: crate::engine_task::start_or_log(&config),
     });
     for station in config.stations.values() {
         shared.start_station(station);
+    }
+    if let Some(engine) = &shared.engine {
+        engine.spawn_feeders(&shared);
     }
     for listener in listeners.ntrip {
         if let Ok(addr) = listener.local_addr() {

@@ -217,12 +217,12 @@ fn check_config_exits_64_on_a_missing_file_and_bad_usage() {
             .expect("cnrtkd runs");
         assert_eq!(out.status.code(), Some(64), "{args:?}");
     }
+    // `--demo` runs until stopped (tests/demo.rs); a bad demo option is usage.
     let out = Command::new(env!("CARGO_BIN_EXE_cnrtkd"))
-        .arg("--demo")
+        .args(["--demo", "--bogus"])
         .output()
         .expect("cnrtkd runs");
-    assert_eq!(out.status.code(), Some(0));
-    assert!(String::from_utf8_lossy(&out.stdout).contains("not yet available"));
+    assert_eq!(out.status.code(), Some(64));
 }
 
 #[test]
@@ -311,7 +311,10 @@ fn valid_base_loads_with_typed_values() {
         MountKind::Vrs {
             format: MsmFormat::Msm7,
             networks: vec![],
-            snap_m: 0.0
+            snap_m: 0.0,
+            switch_margin_m: 5000.0,
+            dwell: Duration::from_secs(60),
+            arp_interval: Duration::from_secs(10),
         }
     );
     assert_eq!(config.engine.leveling, Leveling::Master);
@@ -439,7 +442,10 @@ fn mounts_are_checked_by_kind() {
         MountKind::Vrs {
             format: MsmFormat::Msm4,
             networks: vec!["N1".to_string()],
-            snap_m: 0.0
+            snap_m: 0.0,
+            switch_margin_m: 5000.0,
+            dwell: Duration::from_secs(60),
+            arp_interval: Duration::from_secs(10),
         }
     );
     let near = base.replace("kind = \"vrs\"", "kind = \"near\"\nformat = \"MSM7\"");
@@ -462,6 +468,48 @@ fn mounts_are_checked_by_kind() {
     assert_problem(
         &problems_of(no_networks),
         &["[[mount]] #1", "needs at least one [[network]]"],
+    );
+}
+
+#[test]
+fn near_mount_takes_format_hysteresis_and_dwell_time() {
+    let base = valid_base();
+    let near = base.replace(
+        "kind = \"vrs\"",
+        "kind = \"near\"\nformat = \"msm4\"\nhysteresis_m = 500.0\ndwell_s = 5.0",
+    );
+    assert_eq!(
+        parse_with(&near, UPLOAD_ENV).expect("valid").mounts["VRS"].kind,
+        MountKind::Near {
+            format: MsmFormat::Msm4,
+            hysteresis_m: 500.0,
+            dwell: Duration::from_secs(5),
+        }
+    );
+    let default = base.replace("kind = \"vrs\"", "kind = \"near\"");
+    assert_eq!(
+        parse_with(&default, UPLOAD_ENV).expect("valid").mounts["VRS"].kind,
+        MountKind::Near {
+            format: MsmFormat::Msm7,
+            hysteresis_m: 2000.0,
+            dwell: Duration::from_secs(30),
+        }
+    );
+    let negative = base.replace("kind = \"vrs\"", "kind = \"near\"\ndwell_s = -1.0");
+    assert_problem(&problems_of(&negative), &["dwell_s", "-1"]);
+    // A vrs mount has its own dwell time (network handover).
+    let on_vrs = base.replace("kind = \"vrs\"", "kind = \"vrs\"\ndwell_s = 5.0");
+    match parse_with(&on_vrs, UPLOAD_ENV).expect("valid").mounts["VRS"].kind {
+        MountKind::Vrs { dwell, .. } => assert_eq!(dwell, Duration::from_secs(5)),
+        ref other => panic!("{other:?}"),
+    }
+    let on_near = base.replace("kind = \"vrs\"", "kind = \"near\"\nswitch_margin_m = 5.0");
+    assert_problem(
+        &problems_of(&on_near),
+        &[
+            "switch_margin_m",
+            "does not apply to a mount of kind \"near\"",
+        ],
     );
 }
 
@@ -539,6 +587,47 @@ fn station_with(source: &str) -> String {
         "source = { upload = \"CREU\", password_env = \"UPLOAD_PW\" }",
         &format!("source = {source}"),
     )
+}
+
+#[test]
+fn ntrip_source_gga_needs_the_station_position_and_applies_to_ntrip_only() {
+    let gga = "{ ntrip = \"ntrip://h/M\", gga = true }";
+    let placed = station_with(gga).replace(
+        "id = \"CREU\"\n",
+        "id = \"CREU\"\nposition_ecef_m = [4715420.3054, 273177.8809, 4271946.7957]\n",
+    );
+    match &parse_with(&placed, UPLOAD_ENV).expect("valid").stations["CREU"].source {
+        Source::Ntrip(n) => assert_eq!(n.gga_interval, Some(Duration::from_secs(10))),
+        other => panic!("{other:?}"),
+    }
+    let every_2s = placed.replace("gga = true", "gga = true, gga_interval_s = 2.0");
+    match &parse_with(&every_2s, UPLOAD_ENV).expect("valid").stations["CREU"].source {
+        Source::Ntrip(n) => assert_eq!(n.gga_interval, Some(Duration::from_secs(2))),
+        other => panic!("{other:?}"),
+    }
+    let off = station_with("{ ntrip = \"ntrip://h/M\" }");
+    match &parse_with(&off, UPLOAD_ENV).expect("valid").stations["CREU"].source {
+        Source::Ntrip(n) => assert_eq!(n.gga_interval, None),
+        other => panic!("{other:?}"),
+    }
+    assert_problem(
+        &problems_of(&station_with(gga)),
+        &["source.gga", "set `position_ecef_m`"],
+    );
+    assert_problem(
+        &problems_of(&station_with(
+            "{ ntrip = \"ntrip://h/M\", gga_interval_s = 5.0 }",
+        )),
+        &["source.gga_interval_s", "without `gga = true`"],
+    );
+    assert_problem(
+        &problems_of(&placed.replace("gga = true", "gga = true, gga_interval_s = 0.1")),
+        &["source.gga_interval_s", "0.1"],
+    );
+    assert_problem(
+        &problems_of(&station_with("{ tcp = \"h:1\", gga = true }")),
+        &["source.gga", "does not apply to a tcp source"],
+    );
 }
 
 #[test]

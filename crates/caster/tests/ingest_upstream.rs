@@ -1,15 +1,20 @@
 //! Station ingest from upstreams that misbehave: a raw TCP source that
 //! sends garbage and a corrupted frame and then vanishes in the middle of a
 //! frame (the caster reconnects and no partial frame reaches a rover), NTRIP
-//! v1 and v2 (chunked) upstream casters with Basic authentication, and an
-//! upstream that goes silent (stall timeout, reconnect).
+//! v1 and v2 (chunked) upstream casters with Basic authentication, an
+//! upstream that goes silent (stall timeout, reconnect), an upstream mount
+//! that needs a GGA (the station's position is sent with the request and
+//! then every `gga_interval_s`), and a reload whose new `[limits]` reach a
+//! running station task without restarting it.
 
 mod support;
 
 use std::time::Duration;
 
 use base64::Engine as _;
-use cnrtk_proto::ntrip::NtripVersion;
+use cnrtk_gnss::coord::{geodetic_to_ecef, norm, sub};
+use cnrtk_proto::gga::Gga;
+use cnrtk_proto::ntrip::{self, NtripVersion, Parsed};
 use support::*;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream};
@@ -243,5 +248,189 @@ async fn silent_upstream_is_marked_stalled_and_reconnected() {
         .wait_metric("cnrtk_station_stalls_total{station=\"UP\"}", |v| v >= 1.0)
         .await;
     assert_eq!(caster.metric("cnrtk_station_up{station=\"UP\"}").await, 0.0);
+    caster.stop().await;
+}
+
+/// The ECEF position of a GGA sentence.
+fn gga_pos(line: &[u8]) -> [f64; 3] {
+    let g = Gga::parse(line).unwrap_or_else(|e| {
+        panic!(
+            "not a GGA sentence ({e}): {:?}",
+            String::from_utf8_lossy(line)
+        )
+    });
+    geodetic_to_ecef(g.position().expect("GGA with a position"))
+}
+
+async fn upstream_gets_the_station_position_as_gga(version: u8) {
+    let pos = [-4467102.3061, 2683039.5304, -3666949.9820];
+    let upstream = TcpListener::bind("127.0.0.1:0").await.expect("bind");
+    let port = upstream.local_addr().expect("addr").port();
+    let toml = format!(
+        r#"
+[[station]]
+id = "UP"
+position_ecef_m = {pos:?}
+source = {{ ntrip = "ntrip://127.0.0.1:{port}/NEEDSGGA", version = {version}, gga = true, gga_interval_s = 1.0 }}
+
+[[mount]]
+name = "UP0"
+kind = "station"
+station = "UP"
+
+[[user]]
+name = "r"
+password_hash = "{}"
+mounts = ["UP0"]
+"#,
+        phc("pw")
+    );
+    let caster = TestCaster::start(&toml, &[]).await;
+    let (mut s, _) = tokio::time::timeout(WAIT, upstream.accept())
+        .await
+        .expect("caster connects")
+        .expect("accept");
+    // The request head, parsed by our server-side parser.
+    let mut buf = Vec::new();
+    let mut tmp = [0u8; 1024];
+    let (req, mut rest) = loop {
+        let n = tokio::time::timeout(WAIT, s.read(&mut tmp))
+            .await
+            .expect("request")
+            .expect("read");
+        assert!(n > 0, "caster closed before its request");
+        buf.extend_from_slice(&tmp[..n]);
+        if let Parsed::Complete { value, consumed } =
+            ntrip::parse_request(&buf).expect("a valid request")
+        {
+            break (value, buf[consumed..].to_vec());
+        }
+    };
+    assert_eq!(req.mount(), Some("NEEDSGGA"));
+    let mut lines: Vec<Vec<u8>> = Vec::new();
+    if version == 2 {
+        let header = req.header("Ntrip-GGA").expect("Ntrip-GGA header");
+        lines.push(header.as_bytes().to_vec());
+        s.write_all(b"HTTP/1.1 200 OK\r\nNtrip-Version: Ntrip/2.0\r\nContent-Type: gnss/data\r\nTransfer-Encoding: chunked\r\n\r\n")
+            .await
+            .expect("write");
+    } else {
+        // The stream follows at once (a v1 head ends at its first data).
+        let mut head = b"ICY 200 OK\r\n".to_vec();
+        head.extend_from_slice(&recording_epochs()[0]);
+        s.write_all(&head).await.expect("write");
+    }
+    // v1: the first GGA right after the head; then one per interval.
+    let t0 = std::time::Instant::now();
+    let want = 3;
+    while lines.len() < want {
+        while let Some(end) = rest.iter().position(|&b| b == b'\n') {
+            let line: Vec<u8> = rest.drain(..=end).collect();
+            lines.push(line.trim_ascii_end().to_vec());
+        }
+        if lines.len() >= want {
+            break;
+        }
+        let n = tokio::time::timeout(WAIT, s.read(&mut tmp))
+            .await
+            .expect("periodic GGA")
+            .expect("read");
+        assert!(n > 0, "caster closed the upstream connection");
+        rest.extend_from_slice(&tmp[..n]);
+    }
+    let elapsed = t0.elapsed();
+    assert!(
+        elapsed >= Duration::from_millis(1500) && elapsed < Duration::from_secs(5),
+        "v{version}: {want} GGA in {elapsed:?} at a 1 s interval"
+    );
+    for line in &lines {
+        let d = norm(sub(gga_pos(line), pos));
+        assert!(d < 0.01, "v{version}: GGA {d} m from the station");
+    }
+    caster.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ntrip_v1_upstream_gets_the_station_position_as_gga() {
+    upstream_gets_the_station_position_as_gga(1).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ntrip_v2_upstream_gets_the_station_position_as_gga() {
+    upstream_gets_the_station_position_as_gga(2).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn reload_gives_running_station_tasks_the_new_limits() {
+    let upstream = TcpListener::bind("127.0.0.1:0").await.expect("bind");
+    let port = upstream.local_addr().expect("addr").port();
+    let text = |stall_s: f64, backoff_s: f64| {
+        format!(
+            r#"
+[limits]
+stall_timeout_s = {stall_s:?}
+reconnect_backoff_min_s = {backoff_s:?}
+reconnect_backoff_max_s = {backoff_s:?}
+
+[[station]]
+id = "UP"
+source = {{ tcp = "127.0.0.1:{port}" }}
+
+[[station]]
+id = "F"
+source = {{ file = "rtcm3/swiftnav_stromlo_2018-07-14/missing-beidou-STR17.rtcm3", rate_hz = 10.0, loop = true }}
+
+[[mount]]
+name = "UP0"
+kind = "station"
+station = "UP"
+
+[[user]]
+name = "r"
+password_hash = "$argon2id$v=19$m=19456,t=2,p=1$Y25ydGstdGVzdC1zYWx0IQ$Xqcu4rS800Fc08iVP6Ze6i9Ynooyjj57Ay1DYpiRNWs"
+mounts = ["UP0"]
+"#
+        )
+    };
+    // A silent upstream under a 60 s stall timeout and a 30 s back-off.
+    let caster = TestCaster::start(&text(60.0, 30.0), &[]).await;
+    let (first, _) = tokio::time::timeout(WAIT, upstream.accept())
+        .await
+        .expect("caster connects")
+        .expect("accept");
+    caster
+        .wait_metric("cnrtk_station_connects_total{station=\"UP\"}", |v| v == 1.0)
+        .await;
+    caster
+        .wait_metric("cnrtk_station_epochs_total{station=\"F\"}", |v| v >= 5.0)
+        .await;
+    // The new limits reach the running task: its connection stalls after
+    // 0.3 s (not 60) and it reconnects after 0.1 s (not 30).
+    let t0 = std::time::Instant::now();
+    caster
+        .reload
+        .send(config(&text(0.3, 0.1), &[]))
+        .await
+        .expect("reload");
+    caster
+        .wait_metric("cnrtk_reloads_total", |v| v == 1.0)
+        .await;
+    caster
+        .wait_metric("cnrtk_station_stalls_total{station=\"UP\"}", |v| v >= 1.0)
+        .await;
+    let (_second, _) = tokio::time::timeout(Duration::from_secs(5), upstream.accept())
+        .await
+        .expect("reconnected with the new back-off")
+        .expect("accept");
+    assert!(t0.elapsed() < Duration::from_secs(5), "{:?}", t0.elapsed());
+    // The same task, not a restarted one: the first connection ended by
+    // stalling, and the unaffected file station kept its one session.
+    drop(first);
+    assert_eq!(
+        caster
+            .metric("cnrtk_station_connects_total{station=\"F\"}")
+            .await,
+        1.0
+    );
     caster.stop().await;
 }

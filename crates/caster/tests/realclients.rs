@@ -1,9 +1,10 @@
 //! Clients nobody here wrote: RTKLIB `str2str` uploads a real recording into
 //! the caster as an NTRIP 1.0 source (`-out ntrips://`), `str2str` as an
 //! NTRIP rover (`-in ntrip://` with `-p`/`-n`, so it sends GGA) and
-//! pygnssutils' `GNSSNTRIPClient` (NTRIP 2.0, chunked; its own GGA lines would be written into its output,
-//! so it sends none here) receive the relayed
-//! frames byte-identical, and `curl` gets the sourcetable. RTKLIB, Python
+//! pygnssutils' `GNSSNTRIPClient` (NTRIP 2.0, chunked, and NTRIP 1.0 after
+//! our bare `ICY 200 OK\r\n`; its own GGA lines would be written into its
+//! output, so it sends none here) receive the relayed frames byte-identical,
+//! and `curl` gets the sourcetable. RTKLIB, Python
 //! with pygnssutils and curl must be installed: the test fails otherwise.
 
 mod support;
@@ -20,10 +21,10 @@ use support::*;
 const PYGNSSUTILS_CLIENT: &str = r#"
 import sys, time
 from pygnssutils import GNSSNTRIPClient
-host, port, mount, user, pw, out = sys.argv[1:7]
+host, port, mount, user, pw, out, version = sys.argv[1:8]
 with open(out, "wb") as f:
     c = GNSSNTRIPClient()
-    c.run(server=host, port=int(port), https=0, mountpoint=mount, version="2.0",
+    c.run(server=host, port=int(port), https=0, mountpoint=mount, version=version,
           ntripuser=user, ntrippassword=pw, ggainterval=-1, output=f)
     t0 = time.time()
     last, since = 0, time.time()
@@ -113,9 +114,7 @@ mounts = ["STR17_0"]
     let dir = std::env::temp_dir().join(format!("cnrtk-realclients-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     let rtklib_out = dir.join("str2str-rover.rtcm3");
-    let py_out = dir.join("pygnssutils-rover.rtcm3");
     let _ = std::fs::remove_file(&rtklib_out);
-    let _ = std::fs::remove_file(&py_out);
 
     // Rovers first.
     let _rtklib_rover = spawn(
@@ -177,35 +176,35 @@ mounts = ["STR17_0"]
             v >= 10.0
         })
         .await;
-    let mut _py_rover = spawn(
-        Command::new("python3").args([
-            "-c",
-            PYGNSSUTILS_CLIENT,
-            "127.0.0.1",
-            &port.to_string(),
-            "STR17_0",
-            "rover",
-            "rover-pw",
-            &py_out.display().to_string(),
-        ]),
-        "python3 with pygnssutils",
-    );
+    let py_rovers: Vec<(&str, std::path::PathBuf, Killed)> = ["2.0", "1.0"]
+        .into_iter()
+        .map(|version| {
+            let out = dir.join(format!("pygnssutils-rover-{version}.rtcm3"));
+            let _ = std::fs::remove_file(&out);
+            let child = spawn(
+                Command::new("python3").args([
+                    "-c",
+                    PYGNSSUTILS_CLIENT,
+                    "127.0.0.1",
+                    &port.to_string(),
+                    "STR17_0",
+                    "rover",
+                    "rover-pw",
+                    &out.display().to_string(),
+                    version,
+                ]),
+                "python3 with pygnssutils",
+            );
+            (version, out, child)
+        })
+        .collect();
     let n = expected.len();
     let got_rtklib = wait_for_size(&rtklib_out, n, Duration::from_secs(60)).await;
     assert_eq!(got_rtklib, n, "str2str rover bytes");
-    let py_bytes = loop {
-        // The script ends 3 s after its output stops growing.
-        if let Some(status) = _py_rover.0.try_wait().expect("wait") {
-            assert!(status.success(), "pygnssutils client failed");
-            break std::fs::read(&py_out).expect("pygnssutils output");
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    };
     assert!(
         std::fs::read(&rtklib_out).expect("read") == expected,
         "str2str rover output differs from the recording's frames"
     );
-    let start = expected.len() - py_bytes.len().min(expected.len());
     let boundaries: Vec<usize> = all_writes[1..151]
         .iter()
         .scan(0, |acc, w| {
@@ -214,19 +213,33 @@ mounts = ["STR17_0"]
             Some(b)
         })
         .collect();
-    assert!(
-        py_bytes.len() >= expected.len() / 3,
-        "pygnssutils got only {} bytes",
-        py_bytes.len()
-    );
-    assert!(
-        boundaries.contains(&start),
-        "pygnssutils output does not start at an epoch"
-    );
-    assert!(
-        py_bytes[..] == expected[start..],
-        "pygnssutils output differs from the recording's frames"
-    );
+    for (version, out, mut child) in py_rovers {
+        let py_bytes = loop {
+            // The script ends 3 s after its output stops growing.
+            if let Some(status) = child.0.try_wait().expect("wait") {
+                assert!(
+                    status.success(),
+                    "pygnssutils NTRIP {version} client failed"
+                );
+                break std::fs::read(&out).expect("pygnssutils output");
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        };
+        let start = expected.len() - py_bytes.len().min(expected.len());
+        assert!(
+            py_bytes.len() >= expected.len() / 3,
+            "pygnssutils NTRIP {version} got only {} bytes",
+            py_bytes.len()
+        );
+        assert!(
+            boundaries.contains(&start),
+            "pygnssutils NTRIP {version} output does not start at an epoch"
+        );
+        assert!(
+            py_bytes[..] == expected[start..],
+            "pygnssutils NTRIP {version} output differs from the recording's frames"
+        );
+    }
     assert_eq!(
         caster.metric("cnrtk_upload_sessions_total").await,
         1.0,

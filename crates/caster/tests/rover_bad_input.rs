@@ -177,7 +177,8 @@ async fn bad_requests_get_clear_answers_and_leave_other_rovers_alone() {
         "{took:?}"
     );
 
-    // vrs is not served yet: 503 with a reason.
+    // vrs is served by the network engine: the stream starts and waits
+    // for the rover's GGA (tests/vrs_faults.rs checks the GGA timeout).
     let (a, _) = connect_rover(
         caster.ntrip,
         "VRS",
@@ -187,10 +188,7 @@ async fn bad_requests_get_clear_answers_and_leave_other_rovers_alone() {
         None,
     )
     .await;
-    assert!(
-        matches!(&a, Answer::Refused(t) if t.contains(" 503 ") && t.contains("engine")),
-        "{a:?}"
-    );
+    assert!(matches!(&a, Answer::Stream), "{a:?}");
 
     // Malformed GGA in the stream: counted, the session is kept.
     let before = caster.metric("cnrtk_gga_malformed_total").await;

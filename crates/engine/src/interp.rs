@@ -405,6 +405,7 @@ pub fn interpolate_with(
     let user = ecef_to_geodetic(user_ecef_m);
     let doy = fractional_day_of_year(t);
     let mut corrections = Vec::new();
+    let mut elevations: Vec<(Sat, u32, Option<f64>)> = Vec::new();
     for (&(sat, signal), ms) in &master.signals {
         if net.withheld.contains(&sat) {
             continue;
@@ -421,7 +422,16 @@ pub fn interpolate_with(
             })
             .collect();
         let Some(per) = per else { continue };
-        let Some(el_u) = elevation_at_user(sat, ms.iode) else {
+        // One orbit evaluation per satellite, not per signal.
+        let el_u = match elevations.iter().find(|e| e.0 == sat && e.1 == ms.iode) {
+            Some(e) => e.2,
+            None => {
+                let el = elevation_at_user(sat, ms.iode);
+                elevations.push((sat, ms.iode, el));
+                el
+            }
+        };
+        let Some(el_u) = el_u else {
             continue;
         };
         let tropo_u = if opts.tropo_restore {

@@ -90,6 +90,10 @@ struct VrsArc {
     last_rate_m_s: Option<f64>,
 }
 
+/// Per satellite and IODE: range minus clock and range rate minus clock
+/// drift at the virtual position, metres and m/s (`None`: no geometry).
+type SatGeo = (Sat, u32, Option<(f64, f64)>);
+
 /// Largest distance of a band's median jump from its integer, cycles.
 const COMMON_JUMP_TOLERANCE_CYCLES: f64 = 0.2;
 
@@ -184,6 +188,7 @@ impl VrsGenerator {
         store: &EphemerisStore,
     ) -> ObsEpoch {
         self.absorb_common_jumps(time, corrections);
+        let mut geo: Vec<SatGeo> = Vec::new();
         let mut sats: BTreeMap<Sat, SatObs> = BTreeMap::new();
         for c in corrections {
             if c.level > self.opts.max_level {
@@ -192,13 +197,30 @@ impl VrsGenerator {
             let Some(eph) = store.find_iode(c.sat, c.iode) else {
                 continue;
             };
-            let Ok(g) = geometry(eph, self.pos_ecef_m, time) else {
+            // One orbit evaluation per satellite, not per signal: range
+            // minus clock, and range rate minus clock drift.
+            let cached = geo
+                .iter()
+                .find(|x| x.0 == c.sat && x.1 == c.iode)
+                .map(|x| x.2);
+            let g = match cached {
+                Some(g) => g,
+                None => {
+                    let g = geometry(eph, self.pos_ecef_m, time).ok().map(|g| {
+                        (
+                            g.range_m - SPEED_OF_LIGHT_M_S * g.state.clock_bias_s,
+                            dot(g.los_unit, g.state.vel_ecef_m_s)
+                                - SPEED_OF_LIGHT_M_S * g.state.clock_drift,
+                        )
+                    });
+                    geo.push((c.sat, c.iode, g));
+                    g
+                }
+            };
+            let Some((range_clock_m, range_rate_m_s)) = g else {
                 continue;
             };
-            let base_m = g.range_m - SPEED_OF_LIGHT_M_S * g.state.clock_bias_s
-                + group_delay_m(eph, c.signal);
-            let range_rate_m_s =
-                dot(g.los_unit, g.state.vel_ecef_m_s) - SPEED_OF_LIGHT_M_S * g.state.clock_drift;
+            let base_m = range_clock_m + group_delay_m(eph, c.signal);
             let mut o = SignalObs::empty(c.signal);
             o.pseudorange_m = c.code_m.map(|d| base_m + d);
             o.cnr_dbhz = self.opts.cnr_dbhz;

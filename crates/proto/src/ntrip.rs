@@ -566,7 +566,10 @@ pub fn write_reply(out: &mut Vec<u8>, version: NtripVersion, role: Role, reply: 
     use NtripVersion::{V1, V2};
     let v1_source = version == V1 && role == Role::Source;
     match (reply, version) {
-        (Reply::Stream, V1) => push_line(out, "ICY 200 OK\r\n"),
+        // NTRIP 1.0 data follows the status line directly, as RTKLIB's and
+        // BKG's casters answer: RTKLIB's client strips exactly
+        // `ICY 200 OK\r\n` and would pass a blank line on as stream data.
+        (Reply::Stream, V1) => push_line(out, "ICY 200 OK"),
         (Reply::Stream, V2) => {
             push_line(out, "HTTP/1.1 200 OK");
             push_line(out, "Ntrip-Version: Ntrip/2.0");
@@ -1008,6 +1011,13 @@ mod tests {
             parse_response(b"ICY 200 OK\r\nServ"),
             Ok(Parsed::Incomplete)
         );
+    }
+
+    #[test]
+    fn v1_stream_reply_is_the_bare_icy_status_line() {
+        let mut out = Vec::new();
+        write_reply(&mut out, NtripVersion::V1, Role::Rover, &Reply::Stream);
+        assert_eq!(out, b"ICY 200 OK\r\n");
     }
 
     #[test]

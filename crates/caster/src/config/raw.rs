@@ -43,6 +43,7 @@ pub(super) struct RawEngine {
     pub elevation_mask_deg: Option<f64>,
     pub epoch_deadline_s: Option<f64>,
     pub max_extrapolation_s: Option<f64>,
+    pub max_distance_km: Option<f64>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -73,6 +74,8 @@ pub(super) struct RawSource {
     pub rate_hz: Option<f64>,
     #[serde(rename = "loop")]
     pub looped: Option<bool>,
+    pub gga: Option<bool>,
+    pub gga_interval_s: Option<f64>,
 }
 
 #[derive(Debug, Default, Deserialize)]
@@ -93,6 +96,9 @@ pub(super) struct RawMount {
     pub networks: Option<Vec<String>>,
     pub snap_m: Option<f64>,
     pub hysteresis_m: Option<f64>,
+    pub dwell_s: Option<f64>,
+    pub switch_margin_m: Option<f64>,
+    pub arp_interval_s: Option<f64>,
 }
 
 #[derive(Debug, Default, Deserialize)]

@@ -55,6 +55,10 @@ pub struct NtripSource {
     /// From `password_env`.
     pub password: Option<Secret>,
     pub version: NtripVersion,
+    /// Send the station's `position_ecef_m` upstream as a GGA sentence
+    /// right after the request and then every interval (`gga = true`,
+    /// `gga_interval_s`), for upstream mounts that need the rover position.
+    pub gga_interval: Option<std::time::Duration>,
 }
 
 /// `upload = "MOUNT"`: the station pushes to this mount of ours.

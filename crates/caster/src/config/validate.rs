@@ -24,6 +24,16 @@ use super::*;
 const TOP_LEVEL_KEYS: &str =
     "`caster`, `admin`, `limits`, `engine`, `log`, `station`, `network`, `mount`, `user`";
 
+/// Default `gga_interval_s` of an NTRIP source with `gga = true`, seconds.
+pub(super) const DEFAULT_GGA_INTERVAL_S: f64 = 10.0;
+
+/// Default `dwell_s` of a `near` mount, seconds.
+pub(super) const DEFAULT_NEAR_DWELL_S: f64 = 30.0;
+/// Defaults of a `vrs` mount's network handover and 1006 interval.
+pub(super) const DEFAULT_VRS_SWITCH_MARGIN_M: f64 = 5000.0;
+pub(super) const DEFAULT_VRS_DWELL_S: f64 = 60.0;
+pub(super) const DEFAULT_VRS_ARP_INTERVAL_S: f64 = 10.0;
+
 /// Default NTRIP listener.
 pub(super) const DEFAULT_LISTEN: &str = "0.0.0.0:2101";
 
@@ -871,6 +881,13 @@ impl Validator<'_> {
             10.0,
             (0.0, 300.0),
         );
+        let max_distance_km = self.number(
+            &at,
+            "max_distance_km",
+            raw.max_distance_km,
+            100.0,
+            (0.0, 20_000.0),
+        );
         Some(Engine {
             leveling: leveling?,
             interpolation: interpolation?,
@@ -878,6 +895,7 @@ impl Validator<'_> {
             elevation_mask_deg: elevation_mask_deg?,
             epoch_deadline: epoch_deadline?,
             max_extrapolation: max_extrapolation?,
+            max_distance_m: max_distance_km? * 1000.0,
         })
     }
 
@@ -951,6 +969,17 @@ impl Validator<'_> {
             }
             Some(s) => self.source(&at, s),
         };
+        if let (Some(Source::Ntrip(n)), Some(None)) = (&source, &position_ecef_m) {
+            if n.gga_interval.is_some() {
+                self.push(
+                    &at,
+                    Some("source.gga".to_string()),
+                    ProblemKind::RequiredFor {
+                        reason: "`gga = true` sends the station's position: set `position_ecef_m`",
+                    },
+                );
+            }
+        }
         Some(Station {
             id: id?,
             position_ecef_m: position_ecef_m?,
@@ -1008,6 +1037,10 @@ impl Validator<'_> {
             ("rate_hz", raw.rate_hz.is_some()),
             ("loop", raw.looped.is_some()),
         ];
+        let ntrip_opts = [
+            ("gga", raw.gga.is_some()),
+            ("gga_interval_s", raw.gga_interval_s.is_some()),
+        ];
         match (kind, &raw.ntrip, &raw.upload, &raw.tcp, &raw.file) {
             ("ntrip", Some(url), _, _, _) => {
                 not_applicable(self, "password_hash", pw_hash);
@@ -1047,6 +1080,28 @@ impl Validator<'_> {
                     None => Some(None),
                     Some(var) => self.env_secret(at, "source.password_env", var).map(Some),
                 };
+                let interval = self.seconds(
+                    at,
+                    "source.gga_interval_s",
+                    raw.gga_interval_s,
+                    DEFAULT_GGA_INTERVAL_S,
+                    (1.0, 3600.0),
+                );
+                let gga_interval = match raw.gga {
+                    Some(true) => interval.map(Some),
+                    _ => {
+                        if raw.gga_interval_s.is_some() {
+                            self.push(
+                                at,
+                                Some("source.gga_interval_s".to_string()),
+                                ProblemKind::NotApplicable {
+                                    reason: "without `gga = true`",
+                                },
+                            );
+                        }
+                        Some(None)
+                    }
+                };
                 let url = parsed?;
                 Some(Source::Ntrip(NtripSource {
                     host: url.host,
@@ -1055,10 +1110,14 @@ impl Validator<'_> {
                     user: url.user,
                     password: password?,
                     version: version?,
+                    gga_interval: gga_interval?,
                 }))
             }
             ("upload", _, Some(mount), _, _) => {
                 not_applicable(self, "version", raw.version.is_some());
+                for (k, given) in ntrip_opts {
+                    not_applicable(self, k, given);
+                }
                 for (k, given) in file_opts {
                     not_applicable(self, k, given);
                 }
@@ -1114,6 +1173,9 @@ impl Validator<'_> {
             }
             ("tcp", _, _, Some(hostport), _) => {
                 not_applicable(self, "password_env", pw_env);
+                for (k, given) in ntrip_opts {
+                    not_applicable(self, k, given);
+                }
                 not_applicable(self, "password_hash", pw_hash);
                 not_applicable(self, "version", raw.version.is_some());
                 for (k, given) in file_opts {
@@ -1136,6 +1198,9 @@ impl Validator<'_> {
             }
             (_, _, _, _, Some(path)) => {
                 not_applicable(self, "password_env", pw_env);
+                for (k, given) in ntrip_opts {
+                    not_applicable(self, k, given);
+                }
                 not_applicable(self, "password_hash", pw_hash);
                 not_applicable(self, "version", raw.version.is_some());
                 if path.is_empty() {
@@ -1287,6 +1352,9 @@ impl Validator<'_> {
                 not_applicable(self, "networks", raw.networks.is_some());
                 not_applicable(self, "snap_m", raw.snap_m.is_some());
                 not_applicable(self, "hysteresis_m", raw.hysteresis_m.is_some());
+                not_applicable(self, "dwell_s", raw.dwell_s.is_some());
+                not_applicable(self, "switch_margin_m", raw.switch_margin_m.is_some());
+                not_applicable(self, "arp_interval_s", raw.arp_interval_s.is_some());
                 match &raw.station {
                     None => {
                         self.push(
@@ -1312,6 +1380,27 @@ impl Validator<'_> {
             "vrs" => {
                 not_applicable(self, "station", raw.station.is_some());
                 not_applicable(self, "hysteresis_m", raw.hysteresis_m.is_some());
+                let switch_margin_m = self.number(
+                    &at,
+                    "switch_margin_m",
+                    raw.switch_margin_m,
+                    DEFAULT_VRS_SWITCH_MARGIN_M,
+                    (0.0, 1.0e6),
+                );
+                let dwell = self.seconds(
+                    &at,
+                    "dwell_s",
+                    raw.dwell_s,
+                    DEFAULT_VRS_DWELL_S,
+                    (0.0, 86_400.0),
+                );
+                let arp_interval = self.seconds(
+                    &at,
+                    "arp_interval_s",
+                    raw.arp_interval_s,
+                    DEFAULT_VRS_ARP_INTERVAL_S,
+                    (1.0, 3600.0),
+                );
                 let format = self.choice(
                     &at,
                     "format",
@@ -1345,11 +1434,21 @@ impl Validator<'_> {
                     );
                     ok = false;
                 }
-                match (format, snap_m, ok) {
-                    (Some(format), Some(snap_m), true) => Some(MountKind::Vrs {
+                match (format, snap_m, switch_margin_m, dwell, arp_interval, ok) {
+                    (
+                        Some(format),
+                        Some(snap_m),
+                        Some(switch_margin_m),
+                        Some(dwell),
+                        Some(arp_interval),
+                        true,
+                    ) => Some(MountKind::Vrs {
                         format,
                         networks,
                         snap_m,
+                        switch_margin_m,
+                        dwell,
+                        arp_interval,
                     }),
                     _ => None,
                 }
@@ -1358,6 +1457,8 @@ impl Validator<'_> {
                 not_applicable(self, "station", raw.station.is_some());
                 not_applicable(self, "networks", raw.networks.is_some());
                 not_applicable(self, "snap_m", raw.snap_m.is_some());
+                not_applicable(self, "switch_margin_m", raw.switch_margin_m.is_some());
+                not_applicable(self, "arp_interval_s", raw.arp_interval_s.is_some());
                 let format = self.choice(
                     &at,
                     "format",
@@ -1368,6 +1469,13 @@ impl Validator<'_> {
                 );
                 let hysteresis_m =
                     self.number(&at, "hysteresis_m", raw.hysteresis_m, 2000.0, (0.0, 1.0e6));
+                let dwell = self.seconds(
+                    &at,
+                    "dwell_s",
+                    raw.dwell_s,
+                    DEFAULT_NEAR_DWELL_S,
+                    (0.0, 86_400.0),
+                );
                 if station_ids.is_empty() {
                     self.push(
                         &at,
@@ -1381,6 +1489,7 @@ impl Validator<'_> {
                 Some(MountKind::Near {
                     format: format?,
                     hysteresis_m: hysteresis_m?,
+                    dwell: dwell?,
                 })
             }
         };

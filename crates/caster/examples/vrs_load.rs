@@ -1,0 +1,115 @@
+//! Per-rover work of a `vrs` mount (issue #7 load target): the CatNet
+//! engine (GARR, CREU, EBRE; networks N1 and N2 of
+//! `config/scenarios/catnet.toml`) is run to 07:00 GPST, then N virtual
+//! stations around MATA (±5 km, each with its own `VrsGenerator`, the
+//! interpolation point moving 10 m per epoch like a vehicle's GGA) are
+//! served 60 epochs: interpolation, synthesis and MSM7 + 1006/1033
+//! encoding per rover and epoch, on one thread, borrowing each epoch's
+//! snapshot. Prints CPU per rover-epoch, the time one core needs for all N
+//! rovers of an epoch (p50/p99 over the epochs) and the resident memory
+//! added per rover. This is the CPU part of the load; sockets are not
+//! involved.
+//!
+//! `cargo run --release -p cnrtk-caster --example vrs_load -- [N]`
+
+use std::time::Instant;
+
+use cnrtk_caster::config::MsmFormat;
+use cnrtk_caster::vrs::{encode_epoch, station_frames};
+use cnrtk_engine::driver::EngineOptions;
+use cnrtk_engine::snapshot::{LevelStatus, Snapshot};
+use cnrtk_engine::vrs::{VrsGenerator, VrsOptions};
+use cnrtk_gnss::coord::{ecef_to_geodetic, enu_to_ecef};
+use cnrtk_tools::pipeline::Recorded;
+
+fn rss_kib() -> u64 {
+    std::fs::read_to_string("/proc/self/statm")
+        .ok()
+        .and_then(|s| s.split_whitespace().nth(1)?.parse::<u64>().ok())
+        .map_or(0, |pages| pages * 4)
+}
+
+fn main() -> anyhow::Result<()> {
+    let n: usize = std::env::args()
+        .nth(1)
+        .map(|a| a.parse())
+        .transpose()?
+        .unwrap_or(1000);
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/scenarios/catnet.toml");
+    let scn = cnrtk_tools::scenario::load(&path)?;
+    let rec = Recorded::load(&scn)?;
+    let mut engine = rec.engine(None, EngineOptions::default())?;
+    let feed = ["GARR", "CREU", "EBRE"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    let from = 4.0 * 86_400.0 + 7.0 * 3600.0;
+    let mut snaps: Vec<Snapshot> = Vec::new();
+    rec.run(&mut engine, Some(&feed), |_, out| {
+        let tow = out.snapshot.time.tow_s();
+        if tow >= from && snaps.len() < 60 {
+            snaps.push(out.snapshot.clone());
+        }
+    });
+    let store = engine.ephemerides().clone();
+    let mata = rec
+        .station("MATA")
+        .map(|s| s.arp_ecef_m)
+        .ok_or_else(|| anyhow::anyhow!("MATA"))?;
+    let origin = ecef_to_geodetic(mata);
+    let at = |e: f64, nn: f64| {
+        let d = enu_to_ecef(origin, [e, nn, 0.0]);
+        [mata[0] + d[0], mata[1] + d[1], mata[2] + d[2]]
+    };
+    let rss0 = rss_kib();
+    let mut rovers: Vec<(VrsGenerator, [f64; 2])> = (0..n)
+        .map(|i| {
+            let e = ((i * 7919) % 10_000) as f64 - 5000.0;
+            let nn = ((i * 104_729) % 10_000) as f64 - 5000.0;
+            let opts = VrsOptions {
+                max_level: LevelStatus::NetworkFixed,
+                station_id: (i % 4095 + 1) as u16,
+                ..VrsOptions::default()
+            };
+            (VrsGenerator::new(at(e, nn), opts), [e, nn])
+        })
+        .collect();
+    let mut buf = Vec::with_capacity(4096);
+    let mut per_epoch_s = Vec::new();
+    let mut bytes = 0usize;
+    let mut sats = 0usize;
+    let t_all = Instant::now();
+    for (k, snap) in snaps.iter().enumerate() {
+        let t0 = Instant::now();
+        for (g, en) in rovers.iter_mut() {
+            let user = at(en[0] + 10.0 * k as f64, en[1]);
+            buf.clear();
+            if k % 10 == 0 {
+                buf.extend_from_slice(&station_frames(1, g.pos_ecef_m(), false));
+            }
+            if let Ok(epoch) = g.epoch(snap, "N1", user, &store) {
+                sats += epoch.sats.len();
+                encode_epoch(&epoch, MsmFormat::Msm7, &mut buf);
+            }
+            bytes += buf.len();
+        }
+        per_epoch_s.push(t0.elapsed().as_secs_f64());
+    }
+    let total = t_all.elapsed().as_secs_f64();
+    let rss1 = rss_kib();
+    per_epoch_s.sort_by(f64::total_cmp);
+    let q = |p: f64| per_epoch_s[((per_epoch_s.len() - 1) as f64 * p).round() as usize];
+    let rover_epochs = (n * snaps.len()) as f64;
+    println!(
+        "{{\"rovers\":{n},\"epochs\":{},\"cpu_us_per_rover_epoch\":{:.2},\"epoch_all_rovers_p50_ms\":{:.1},\"epoch_all_rovers_p99_ms\":{:.1},\"bytes_per_rover_epoch\":{:.0},\"sats_per_rover_epoch\":{:.2},\"rss_kib_per_rover\":{:.2}}}",
+        snaps.len(),
+        total / rover_epochs * 1e6,
+        q(0.5) * 1e3,
+        q(0.99) * 1e3,
+        bytes as f64 / rover_epochs,
+        sats as f64 / rover_epochs,
+        rss1.saturating_sub(rss0) as f64 / n as f64,
+    );
+    Ok(())
+}
