@@ -126,6 +126,8 @@ pub struct VrsBook {
     pub out_of_coverage: AtomicU64,
     pub switches_kept: AtomicU64,
     pub switches_new_station: AtomicU64,
+    /// Rovers moved off a network because its master was down.
+    pub master_fallbacks: AtomicU64,
     pub epochs_sent: AtomicU64,
     pub synthesis_errors: AtomicU64,
     pub encode_errors: AtomicU64,
@@ -249,6 +251,12 @@ impl VrsBook {
             "{name}{{continuity=\"new_station\"}} {}",
             g(&self.switches_new_station)
         );
+        let name = "cnrtk_vrs_master_fallbacks_total";
+        let _ = writeln!(
+            out,
+            "# HELP {name} vrs rovers moved to another network because the master of theirs was down\n# TYPE {name} counter\n{name} {}",
+            g(&self.master_fallbacks)
+        );
         let name = "cnrtk_vrs_rovers";
         let _ = writeln!(
             out,
@@ -308,6 +316,17 @@ pub fn snap(pos_ecef_m: [f64; 3], snap_m: f64) -> [f64; 3] {
         lat_rad: (g.lat_rad / dlat).round() * dlat,
         lon_rad: (g.lon_rad / dlon).round() * dlon,
         height_m: g.height_m,
+    })
+}
+
+/// Whether network `id` has its master's corrections, fresh (not older
+/// than `max_age_s`).
+pub fn master_fresh(snapshot: &Snapshot, id: &str, max_age_s: f64) -> bool {
+    snapshot.networks.get(id).is_some_and(|n| {
+        snapshot
+            .stations
+            .get(&n.master)
+            .is_some_and(|m| (0.0..=max_age_s).contains(&(snapshot.time - m.time)))
     })
 }
 
@@ -681,6 +700,34 @@ pub(crate) async fn serve(
                             break End::OutsideCoverage;
                         }
                     },
+                };
+                // A network whose master is down cannot be served: fall back
+                // to the nearest network of the mount whose master is up (a
+                // new station, as continuity cannot be kept), and say so.
+                let target = if pinned.is_none() && !master_fresh(&p.snapshot, &target, max_age_s) {
+                    let alt = p
+                        .coverage
+                        .distances_m(latest, &plan.networks)
+                        .into_iter()
+                        .filter(|(id, d)| {
+                            *id != target
+                                && *d <= engine.serve.max_distance_m
+                                && master_fresh(&p.snapshot, id, max_age_s)
+                        })
+                        .min_by(|a, b| a.1.total_cmp(&b.1).then_with(|| a.0.cmp(&b.0)));
+                    match alt {
+                        Some((alt, _)) => {
+                            if network.as_deref() != Some(alt.as_str()) {
+                                inc(&book.master_fallbacks);
+                                span.in_scope(|| warn!(network = %target, fallback = %alt, "vrs rover: master of its network is down, serving the nearest network with a master"));
+                            }
+                            selector.set_current(&alt, now);
+                            alt
+                        }
+                        None => target,
+                    }
+                } else {
+                    target
                 };
                 let mut new_station = last_arp.is_none();
                 if let Some(from) = network.as_deref().filter(|f| *f != target) {

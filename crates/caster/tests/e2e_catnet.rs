@@ -589,34 +589,25 @@ async fn rovers_keep_receiving_through_station_outages_and_status_reports_them()
         1,
         "the auxiliary outage changed the station ID: {summary}"
     );
-    if epochs_in(t(aux.from), t(aux.to)) != 20 {
-        eprintln!(
-            "KNOWN DEFECT (issue #7 open): epochs lost during the auxiliary outage; \
-             `cargo test -p cnrtk-caster --test e2e_catnet -- --ignored` asserts it"
-        );
-    }
-}
-
-/// Rovers must keep receiving while an auxiliary is down. Known to fail:
-/// the rover received nothing during CREU's 10-minute outage.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "KNOWN DEFECT (issue #7 open): no VRS epochs while an auxiliary is down"]
-async fn rovers_keep_receiving_virtual_epochs_while_an_auxiliary_is_down() {
-    let aux = Gap {
-        station: "CREU",
-        from: "2010-03-18T08:20:00",
-        to: "2010-03-18T08:30:00",
-    };
-    let run = run_with("master", "-aux-fault", &[aux]).await;
-    let (from, to) = (
-        parse_gpst(aux.from).expect("time"),
-        parse_gpst(aux.to).expect("time"),
+    assert_eq!(
+        epochs_in(t(aux.from), t(aux.to)),
+        20,
+        "epochs lost during the auxiliary outage: {summary}"
     );
-    let n = run
-        .recording
-        .epochs
-        .iter()
-        .filter(|e| e.0.diff_s(from) >= 0.0 && e.0.diff_s(to) < 0.0)
-        .count();
-    assert_eq!(n, 20, "epochs lost during the auxiliary outage");
+    // The master's outage: the rover falls back to the other network (N2,
+    // master EBRE) as a new station and keeps receiving (the first epoch
+    // may be lost to the deadline).
+    assert!(
+        epochs_in(t(master.from), t(master.to)) >= 18,
+        "epochs lost during the master outage: {summary}"
+    );
+    assert_eq!(
+        ids_in(t(master.from).add_s(-600.0), t(master.to).add_s(600.0)).len(),
+        2,
+        "the fallback from N1 to N2 must announce a new station: {summary}"
+    );
+    assert!(
+        master_states.iter().any(|s| s.ends_with("rover:N2")),
+        "/status does not show the rover moved to N2: {summary}"
+    );
 }

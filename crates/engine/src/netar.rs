@@ -1042,8 +1042,11 @@ impl NetworkAr {
             let mut best: Option<(f64, Sat)> = None;
             let mut current_ok = None;
             for (sat, d) in master_data {
-                let everywhere = stations.iter().all(|s| {
-                    data.get(s).and_then(|m| m.get(sat)).is_some_and(|x| {
+                // Over the stations that delivered this epoch: a station
+                // that is down must not leave its network without a
+                // reference (and so without any fix).
+                let everywhere = stations.iter().filter_map(|s| data.get(s)).all(|m| {
+                    m.get(sat).is_some_and(|x| {
                         x.elevation_rad >= o.filter_mask_rad
                             && x.signal1 == d.signal1
                             && x.signal2 == d.signal2

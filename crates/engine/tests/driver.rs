@@ -738,3 +738,46 @@ fn late_position_starts_resolution() {
     assert!(now.keys().any(|k| k.1 == late));
     h.stats.assert_clean();
 }
+
+#[test]
+fn an_auxiliary_outage_leaves_its_networks_fixed_and_leveled_on_the_other_stations() {
+    let l = layout();
+    let mut h = Harness::new(LevelingMode::On, 6);
+    let (out, before) = h.run_to(WARM_UP).expect("epochs");
+    assert!(all_leveled(&out));
+    let masters: BTreeSet<&str> = l.networks.iter().map(|n| n.master.as_str()).collect();
+    let station = l
+        .networks
+        .iter()
+        .flat_map(|n| n.auxiliaries.iter())
+        .find(|a| !masters.contains(a.as_str()))
+        .expect("a station that is an auxiliary only")
+        .clone();
+    let involved: Vec<String> = l
+        .networks
+        .iter()
+        .filter(|n| n.auxiliaries.contains(&station))
+        .map(|n| n.id.clone())
+        .collect();
+    assert!(!involved.is_empty());
+    for _ in 0..3 {
+        let (out, now) = h.step_with(|obs| {
+            obs.remove(&station);
+        });
+        for n in &involved {
+            let s = &out.summaries[n];
+            assert!(
+                s.status != NetworkStatus::Unleveled && s.fixed_pairs > 0,
+                "{n} without {station}: {s:?}"
+            );
+            // Master and the other auxiliary go on serving, continuously.
+            for (key, p) in before.iter().filter(|(k, _)| &k.0 == n && k.1 != station) {
+                let v = now.get(key).unwrap_or_else(|| panic!("{key:?} not served"));
+                assert!(
+                    v.level == LevelStatus::Leveled && !v.slip && v.ambiguity == p.ambiguity,
+                    "{key:?}"
+                );
+            }
+        }
+    }
+}
