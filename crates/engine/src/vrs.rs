@@ -32,7 +32,14 @@
 //! phases with their prediction from the previous epoch (value + rate ×
 //! dt); when the median difference of a band is a whole number of cycles
 //! (≥ 1, within 0.2 cycle of it), that integer is taken into the virtual
-//! station's own ambiguity of the band, so the served phase continues.
+//! station's own ambiguity of the band, so the served phase continues. At a
+//! change of network the common part is not whole cycles in general: each
+//! station's level carries its own integer common to its satellites, and
+//! the interpolation weights of the new network's stations mix them
+//! differently; there the median jump of a band is taken into the virtual
+//! station's phase as it is, when most satellites (at least three) agree
+//! with it within 2 cm. A constant common to every satellite of a band is a
+//! phase bias of the virtual receiver: double differences do not see it.
 
 use crate::interp::{interpolate, InterpOptions, UserCorrection};
 use crate::snapshot::{LevelStatus, Snapshot};
@@ -97,6 +104,10 @@ type SatGeo = (Sat, u32, Option<(f64, f64)>);
 /// Largest distance of a band's median jump from its integer, cycles.
 const COMMON_JUMP_TOLERANCE_CYCLES: f64 = 0.2;
 
+/// At a network change: largest distance of a satellite's jump from the
+/// band's median for the jump to count as common, metres.
+const COMMON_JUMP_TOLERANCE_M: f64 = 0.02;
+
 /// The VRS of one virtual position: lock-time state across epochs (one call
 /// per epoch, in time order).
 #[derive(Debug, Clone)]
@@ -104,9 +115,11 @@ pub struct VrsGenerator {
     pos_ecef_m: [f64; 3],
     opts: VrsOptions,
     arcs: BTreeMap<(Sat, SignalCode), VrsArc>,
-    /// Per system and band, the integer taken into the virtual station's
-    /// ambiguity (common jumps), cycles.
-    band_offsets: BTreeMap<(cnrtk_gnss::System, u8), i64>,
+    /// Per system and band, what was taken into the virtual station's own
+    /// phase (common jumps), metres.
+    band_offsets_m: BTreeMap<(cnrtk_gnss::System, u8), f64>,
+    /// The network of the previous epoch.
+    last_network: Option<String>,
 }
 
 impl VrsGenerator {
@@ -116,7 +129,8 @@ impl VrsGenerator {
             pos_ecef_m,
             opts,
             arcs: BTreeMap::new(),
-            band_offsets: BTreeMap::new(),
+            band_offsets_m: BTreeMap::new(),
+            last_network: None,
         }
     }
 
@@ -138,10 +152,17 @@ impl VrsGenerator {
         Ok(self.synthesize(user.time, network, &user.corrections, store))
     }
 
-    /// Takes a whole-cycle jump common to the continuing common-level
-    /// phases of a band into that band's offset (module doc).
-    fn absorb_common_jumps(&mut self, time: GpsTime, corrections: &[UserCorrection]) {
-        let mut diffs: BTreeMap<(cnrtk_gnss::System, u8), Vec<f64>> = BTreeMap::new();
+    /// Takes a jump common to the continuing common-level phases of a band
+    /// into that band's offset (module doc): a whole number of cycles at any
+    /// epoch, any amount at a change of network.
+    fn absorb_common_jumps(
+        &mut self,
+        time: GpsTime,
+        network_changed: bool,
+        corrections: &[UserCorrection],
+    ) {
+        // Per band: (jump in metres, wavelength) of each continuing signal.
+        let mut diffs: BTreeMap<(cnrtk_gnss::System, u8), Vec<(f64, f64)>> = BTreeMap::new();
         for c in corrections {
             if c.level != LevelStatus::Leveled || c.slip || c.level > self.opts.max_level {
                 continue;
@@ -160,20 +181,44 @@ impl VrsGenerator {
             diffs
                 .entry((c.sat.system, c.signal.band_number()))
                 .or_default()
-                .push((d - predicted) / lam);
+                .push((d - predicted, lam));
         }
-        for (band, mut v) in diffs {
-            v.sort_by(f64::total_cmp);
-            let median = v[v.len() / 2];
+        for (band, v) in diffs {
+            // A jump of most satellites of the band (at least three), never
+            // one satellite's own.
+            let mostly = |agree: usize| agree >= 3 && 3 * agree >= 2 * v.len();
+            let mut cycles: Vec<f64> = v.iter().map(|(m, lam)| m / lam).collect();
+            cycles.sort_by(f64::total_cmp);
+            let median = cycles[cycles.len() / 2];
             let jump = median.round();
-            let agree = v
+            let agree = cycles
                 .iter()
                 .filter(|x| (*x - jump).abs() <= COMMON_JUMP_TOLERANCE_CYCLES)
                 .count();
-            // A jump of most satellites of the band (at least three), never
-            // one satellite's own.
-            if jump != 0.0 && agree >= 3 && 3 * agree >= 2 * v.len() {
-                *self.band_offsets.entry(band).or_insert(0) += jump as i64;
+            let lam = v[0].1;
+            let taken_m = if jump != 0.0 && mostly(agree) {
+                jump * lam
+            } else if network_changed {
+                // Another network's stations: the common part of their
+                // levels (per-station integers weighted by the new
+                // interpolation weights) is not whole cycles.
+                let mut m: Vec<f64> = v.iter().map(|x| x.0).collect();
+                m.sort_by(f64::total_cmp);
+                let median_m = m[m.len() / 2];
+                let agree = m
+                    .iter()
+                    .filter(|x| (*x - median_m).abs() <= COMMON_JUMP_TOLERANCE_M)
+                    .count();
+                if mostly(agree) {
+                    median_m
+                } else {
+                    0.0
+                }
+            } else {
+                0.0
+            };
+            if taken_m != 0.0 {
+                *self.band_offsets_m.entry(band).or_insert(0.0) += taken_m;
             }
         }
     }
@@ -187,7 +232,9 @@ impl VrsGenerator {
         corrections: &[UserCorrection],
         store: &EphemerisStore,
     ) -> ObsEpoch {
-        self.absorb_common_jumps(time, corrections);
+        let changed = self.last_network.as_deref().is_some_and(|n| n != network);
+        self.last_network = Some(network.to_string());
+        self.absorb_common_jumps(time, changed, corrections);
         let mut geo: Vec<SatGeo> = Vec::new();
         let mut sats: BTreeMap<Sat, SatObs> = BTreeMap::new();
         for c in corrections {
@@ -227,12 +274,12 @@ impl VrsGenerator {
             let key = (c.sat, c.signal);
             match (c.phase_m, c.wavelength_m) {
                 (Some(d), Some(lam)) => {
-                    let offset = self
-                        .band_offsets
+                    let offset_m = self
+                        .band_offsets_m
                         .get(&(c.sat.system, c.signal.band_number()))
                         .copied()
-                        .unwrap_or(0);
-                    o.phase_cycles = Some((base_m + d) / lam - offset as f64);
+                        .unwrap_or(0.0);
+                    o.phase_cycles = Some((base_m + d - offset_m) / lam);
                     let rate = range_rate_m_s + c.phase_rate_m_s.unwrap_or(0.0);
                     o.doppler_hz = Some(-rate / lam);
                     let level = if c.level == LevelStatus::Leveled {

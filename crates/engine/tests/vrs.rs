@@ -399,4 +399,21 @@ fn a_whole_cycle_jump_common_to_a_band_is_absorbed_and_a_single_one_is_not() {
     for (s, a) in single[1..].iter().zip(&after[1..]) {
         assert!((s.0 - a.0).abs() < 0.05);
     }
+    // A common jump of 0.37 cycle within one network: not whole cycles, not
+    // taken (it is what the corrections say).
+    let same = run(3, &|i| if i == 0 { 5.37 } else { 3.37 }, "N2");
+    for (s, b) in same.iter().zip(&single) {
+        assert!((s.0 - b.0 - 0.37).abs() < 0.05, "moved {}", s.0 - b.0);
+    }
+    // The same 0.37-cycle common step at a change of network: taken into
+    // the virtual phase, the served phase continues.
+    let back = run(4, &|i| if i == 0 { 5.74 } else { 3.74 }, "N1");
+    for (s, b) in back.iter().zip(&same) {
+        assert!(
+            (s.0 - b.0).abs() < 0.05,
+            "moved {} at a network change",
+            s.0 - b.0
+        );
+        assert!(!s.1);
+    }
 }
