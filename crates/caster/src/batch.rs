@@ -177,7 +177,7 @@ fn msm_kind(format: MsmFormat) -> MsmKind {
 
 /// The wall clock as GPST, a first guess of the data's week (the decoder
 /// replaces it by the first Galileo or BeiDou ephemeris time).
-pub(crate) fn wall_clock_gpst() -> GpsTime {
+pub fn wall_clock_gpst() -> GpsTime {
     let unix_s = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0.0, |d| d.as_secs_f64());

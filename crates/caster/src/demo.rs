@@ -385,18 +385,7 @@ fn scratch_dir(o: &SimOptions) -> std::io::Result<()> {
 pub const WEEK_S: f64 = 604_800.0;
 
 /// The wall clock as GPS time.
-pub fn wall_clock_gpst() -> GpsTime {
-    let unix_s = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0.0, |d| d.as_secs_f64());
-    match GpsTime::from_calendar(Calendar::new(1970, 1, 1, 0, 0, 0.0)) {
-        Ok(epoch) => {
-            let utc = epoch.add_s(unix_s);
-            utc.add_s(f64::from(utc.leap_seconds()))
-        }
-        Err(_) => GpsTime::new(2000, 0.0),
-    }
-}
+pub use cnrtk_caster::batch::wall_clock_gpst;
 
 /// The whole number of GPS weeks that brings `t` nearest to the wall clock.
 pub fn weeks_to_now(t: GpsTime) -> i32 {

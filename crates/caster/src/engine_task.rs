@@ -26,6 +26,7 @@
 //! present; per station: last epoch, latency, slips) and the operators'
 //! pins of users to networks (`/admin/pin`).
 
+use crate::metrics::label;
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::fmt::Write as _;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
@@ -446,10 +447,7 @@ impl EngineService {
                 g(&m.ephemerides_added),
             ),
         ] {
-            let _ = writeln!(
-                out,
-                "# HELP {name} {help}\n# TYPE {name} counter\n{name} {v}"
-            );
+            crate::metrics::counter(out, name, help, v);
         }
         let name = "cnrtk_engine_process_seconds";
         let _ = writeln!(
@@ -561,13 +559,6 @@ impl EngineService {
         }
         self.vrs.render_metrics(out);
     }
-}
-
-/// Escapes a Prometheus label value.
-pub(crate) fn label(v: &str) -> String {
-    v.replace('\\', "\\\\")
-        .replace('"', "\\\"")
-        .replace('\n', "\\n")
 }
 
 fn status_name(s: NetworkStatus) -> &'static str {

@@ -46,7 +46,7 @@ impl Metrics {
 }
 
 /// Escapes a label value (backslash, quote, newline).
-fn label(v: &str) -> String {
+pub(crate) fn label(v: &str) -> String {
     v.replace('\\', "\\\\")
         .replace('"', "\\\"")
         .replace('\n', "\\n")
@@ -55,6 +55,12 @@ fn label(v: &str) -> String {
 fn header(out: &mut String, name: &str, kind: &str, help: &str) {
     let _ = writeln!(out, "# HELP {name} {help}");
     let _ = writeln!(out, "# TYPE {name} {kind}");
+}
+
+/// One unlabelled counter with its HELP and TYPE lines.
+pub(crate) fn counter(out: &mut String, name: &str, help: &str, value: u64) {
+    header(out, name, "counter", help);
+    let _ = writeln!(out, "{name} {value}");
 }
 
 /// Renders all metrics. `rovers_per_mount` is (mount, count).

@@ -51,9 +51,9 @@ use tracing::{debug, info, warn};
 
 use crate::config::{MountKind, MsmFormat};
 use crate::coverage::{Coverage, NetworkSelector, Selection};
-use crate::engine_task::{label, EngineService, Published};
+use crate::engine_task::{EngineService, Published};
 use crate::hub::unix_ms;
-use crate::metrics::Metrics;
+use crate::metrics::{label, Metrics};
 use crate::rover::{line_gga, write_with_body, GgaLines};
 use crate::run::Shared;
 use crate::session::{SessionInfo, SessionKind};
@@ -140,7 +140,7 @@ pub struct VrsBook {
 }
 
 fn inc(c: &AtomicU64) {
-    c.fetch_add(1, Ordering::Relaxed);
+    Metrics::inc(c);
 }
 
 impl VrsBook {
@@ -231,10 +231,7 @@ impl VrsBook {
                 g(&self.lag_disconnects),
             ),
         ] {
-            let _ = writeln!(
-                out,
-                "# HELP {name} {help}\n# TYPE {name} counter\n{name} {v}"
-            );
+            crate::metrics::counter(out, name, help, v);
         }
         let name = "cnrtk_vrs_network_switches_total";
         let _ = writeln!(
