@@ -36,9 +36,15 @@
 //! change of network the common part is not whole cycles in general: each
 //! station's level carries its own integer common to its satellites, and
 //! the interpolation weights of the new network's stations mix them
-//! differently; there the median jump of a band is taken into the virtual
-//! station's phase as it is, when most satellites (at least three) agree
-//! with it within 2 cm. A constant common to every satellite of a band is a
+//! differently (and two networks may carry their wide-lane levels one
+//! integer apart). There the generator interpolates the previous network at
+//! the same epoch and user position too, and takes the band's median of
+//! (new − previous) into the virtual station's phase, when most satellites
+//! (at least three) agree with it within 2 cm — an exact comparison, free
+//! of the prediction's noise over the epoch interval. Only when the
+//! previous network cannot be interpolated any more is the median jump
+//! against the prediction taken instead. A constant common to every
+//! satellite of a band is a
 //! phase bias of the virtual receiver: double differences do not see it.
 
 use crate::interp::{interpolate, InterpOptions, UserCorrection};
@@ -108,6 +114,27 @@ const COMMON_JUMP_TOLERANCE_CYCLES: f64 = 0.2;
 /// band's median for the jump to count as common, metres.
 const COMMON_JUMP_TOLERANCE_M: f64 = 0.02;
 
+/// A jump of most signals of a band (at least three), never one satellite's
+/// own.
+fn mostly(agree: usize, of: usize) -> bool {
+    agree >= 3 && 3 * agree >= 2 * of
+}
+
+/// The median of per-signal jumps (metres) when most of them agree with it
+/// within [`COMMON_JUMP_TOLERANCE_M`].
+fn agreed_median_m(mut v: Vec<f64>) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    let median = v[v.len() / 2];
+    let agree = v
+        .iter()
+        .filter(|x| (*x - median).abs() <= COMMON_JUMP_TOLERANCE_M)
+        .count();
+    mostly(agree, v.len()).then_some(median)
+}
+
 /// The VRS of one virtual position: lock-time state across epochs (one call
 /// per epoch, in time order).
 #[derive(Debug, Clone)]
@@ -149,22 +176,75 @@ impl VrsGenerator {
         store: &EphemerisStore,
     ) -> Result<ObsEpoch, EngineError> {
         let user = interpolate(snapshot, network, user_ecef_m, store, &self.opts.interp)?;
-        Ok(self.synthesize(user.time, network, &user.corrections, store))
+        // At a change of network: the previous network at the same epoch,
+        // for the common step between the two (module doc).
+        let previous = match self.last_network.as_deref() {
+            Some(old) if old != network => {
+                interpolate(snapshot, old, user_ecef_m, store, &self.opts.interp).ok()
+            }
+            _ => None,
+        };
+        let previous = previous.as_ref().map(|p| p.corrections.as_slice());
+        Ok(self.synthesize_with(user.time, network, &user.corrections, previous, store))
+    }
+
+    /// Per band, the median of (new − previous) over the signals on the
+    /// common level in both networks at the same epoch, when most of them
+    /// (at least three) agree with it within [`COMMON_JUMP_TOLERANCE_M`].
+    fn same_epoch_steps(
+        &self,
+        corrections: &[UserCorrection],
+        previous: &[UserCorrection],
+    ) -> BTreeMap<(cnrtk_gnss::System, u8), f64> {
+        let mut diffs: BTreeMap<(cnrtk_gnss::System, u8), Vec<f64>> = BTreeMap::new();
+        for c in corrections {
+            if !self.continues_on_common_level(c) {
+                continue;
+            }
+            // Both slices are sorted by (satellite, signal).
+            let Ok(i) = previous.binary_search_by(|p| (p.sat, p.signal).cmp(&(c.sat, c.signal)))
+            else {
+                continue;
+            };
+            let p = &previous[i];
+            if p.level != LevelStatus::Leveled || p.slip {
+                continue;
+            }
+            if let (Some(a), Some(b)) = (c.phase_m, p.phase_m) {
+                diffs
+                    .entry((c.sat.system, c.signal.band_number()))
+                    .or_default()
+                    .push(a - b);
+            }
+        }
+        diffs
+            .into_iter()
+            .filter_map(|(band, v)| Some((band, agreed_median_m(v)?)))
+            .collect()
+    }
+
+    /// A correction on the common level, no slip, served: its arc may go on.
+    fn continues_on_common_level(&self, c: &UserCorrection) -> bool {
+        c.level == LevelStatus::Leveled && !c.slip && c.level <= self.opts.max_level
     }
 
     /// Takes a jump common to the continuing common-level phases of a band
     /// into that band's offset (module doc): a whole number of cycles at any
-    /// epoch, any amount at a change of network.
+    /// epoch; at a change of network first the same-epoch step between the
+    /// two networks (`steps`), or, without the previous network, the median
+    /// jump against the prediction.
     fn absorb_common_jumps(
         &mut self,
         time: GpsTime,
         network_changed: bool,
+        steps: &BTreeMap<(cnrtk_gnss::System, u8), f64>,
         corrections: &[UserCorrection],
     ) {
-        // Per band: (jump in metres, wavelength) of each continuing signal.
+        // Per band: (jump in metres, wavelength) of each continuing signal,
+        // less the same-epoch step between networks.
         let mut diffs: BTreeMap<(cnrtk_gnss::System, u8), Vec<(f64, f64)>> = BTreeMap::new();
         for c in corrections {
-            if c.level != LevelStatus::Leveled || c.slip || c.level > self.opts.max_level {
+            if !self.continues_on_common_level(c) {
                 continue;
             }
             let (Some(d), Some(lam)) = (c.phase_m, c.wavelength_m) else {
@@ -177,49 +257,36 @@ impl VrsGenerator {
             if a.key != LevelKey::Common || dt <= 0.0 || dt > self.opts.max_gap_s {
                 continue;
             }
-            let predicted = a.last_phase_m + a.last_rate_m_s.unwrap_or(0.0) * dt;
-            diffs
-                .entry((c.sat.system, c.signal.band_number()))
-                .or_default()
-                .push((d - predicted, lam));
+            let band = (c.sat.system, c.signal.band_number());
+            let predicted = a.last_phase_m
+                + a.last_rate_m_s.unwrap_or(0.0) * dt
+                + steps.get(&band).copied().unwrap_or(0.0);
+            diffs.entry(band).or_default().push((d - predicted, lam));
         }
         for (band, v) in diffs {
-            // A jump of most satellites of the band (at least three), never
-            // one satellite's own.
-            let mostly = |agree: usize| agree >= 3 && 3 * agree >= 2 * v.len();
             let mut cycles: Vec<f64> = v.iter().map(|(m, lam)| m / lam).collect();
             cycles.sort_by(f64::total_cmp);
-            let median = cycles[cycles.len() / 2];
-            let jump = median.round();
+            let jump = cycles[cycles.len() / 2].round();
             let agree = cycles
                 .iter()
                 .filter(|x| (*x - jump).abs() <= COMMON_JUMP_TOLERANCE_CYCLES)
                 .count();
             let lam = v[0].1;
-            let taken_m = if jump != 0.0 && mostly(agree) {
+            let taken_m = if jump != 0.0 && mostly(agree, v.len()) {
                 jump * lam
-            } else if network_changed {
-                // Another network's stations: the common part of their
-                // levels (per-station integers weighted by the new
-                // interpolation weights) is not whole cycles.
-                let mut m: Vec<f64> = v.iter().map(|x| x.0).collect();
-                m.sort_by(f64::total_cmp);
-                let median_m = m[m.len() / 2];
-                let agree = m
-                    .iter()
-                    .filter(|x| (*x - median_m).abs() <= COMMON_JUMP_TOLERANCE_M)
-                    .count();
-                if mostly(agree) {
-                    median_m
-                } else {
-                    0.0
-                }
+            } else if network_changed && !steps.contains_key(&band) {
+                // The previous network is gone: the prediction is all
+                // there is to compare with.
+                agreed_median_m(v.iter().map(|x| x.0).collect()).unwrap_or(0.0)
             } else {
                 0.0
             };
             if taken_m != 0.0 {
                 *self.band_offsets_m.entry(band).or_insert(0.0) += taken_m;
             }
+        }
+        for (band, step) in steps {
+            *self.band_offsets_m.entry(*band).or_insert(0.0) += step;
         }
     }
 
@@ -232,9 +299,26 @@ impl VrsGenerator {
         corrections: &[UserCorrection],
         store: &EphemerisStore,
     ) -> ObsEpoch {
+        self.synthesize_with(time, network, corrections, None, store)
+    }
+
+    /// [`Self::synthesize`], with the previous network's corrections of the
+    /// same epoch at a change of network (module doc).
+    fn synthesize_with(
+        &mut self,
+        time: GpsTime,
+        network: &str,
+        corrections: &[UserCorrection],
+        previous: Option<&[UserCorrection]>,
+        store: &EphemerisStore,
+    ) -> ObsEpoch {
         let changed = self.last_network.as_deref().is_some_and(|n| n != network);
         self.last_network = Some(network.to_string());
-        self.absorb_common_jumps(time, changed, corrections);
+        let steps = match previous {
+            Some(p) if changed => self.same_epoch_steps(corrections, p),
+            _ => BTreeMap::new(),
+        };
+        self.absorb_common_jumps(time, changed, &steps, corrections);
         let mut geo: Vec<SatGeo> = Vec::new();
         let mut sats: BTreeMap<Sat, SatObs> = BTreeMap::new();
         for c in corrections {

@@ -5,7 +5,7 @@
 
 use cnrtk_engine::interp::{InterpOptions, InterpolationMethod};
 use cnrtk_engine::snapshot::{
-    LevelStatus, NetworkSnapshot, SignalSnapshot, Snapshot, StationSnapshot,
+    LevelStatus, NetworkSnapshot, SignalLevel, SignalSnapshot, Snapshot, StationSnapshot,
 };
 use cnrtk_engine::vrs::{VrsGenerator, VrsOptions};
 use cnrtk_gnss::atmosphere::{fractional_day_of_year, tropo_slant_m};
@@ -358,29 +358,31 @@ fn a_whole_cycle_jump_common_to_a_band_is_absorbed_and_a_single_one_is_not() {
     let mut vrs = VrsGenerator::new(v, opts());
     let nets: &[(&str, &str, &[&str])] = &[("N1", "A", &["B"]), ("N2", "B", &["A"])];
     // Phase corrections per satellite, plus whole cycles per epoch.
-    let mut run = |k: u32, extra: &dyn Fn(usize) -> f64, net: &str| {
-        let t = t0().add_s(f64::from(k)); // 1 Hz: the troposphere at the user barely moves
-        let sigs: Vec<(Sat, Sig)> = sats
-            .iter()
-            .enumerate()
-            .map(|(i, s)| (*s, sig(0.01 * i as f64 + lam * extra(i))))
-            .collect();
-        let stations = [("A", a_pos, sigs.clone()), ("B", b_pos, sigs)];
-        let snap = snapshot(t, &store, &stations, nets);
-        let e = vrs.epoch(&snap, net, v, &store).expect("vrs");
-        // Phase minus the geometric part, cycles (what a rover differences).
-        sats.iter()
-            .map(|s| {
-                let o = l1(&e, *s);
-                let g = geometry(store.select(*s, t).expect("eph"), v, t).expect("geometry");
-                let clock = SPEED_OF_LIGHT_M_S * g.state.clock_bias_s;
-                (
-                    o.phase_cycles.expect("phase") - (g.range_m - clock) / lam,
-                    o.loss_of_lock,
-                )
-            })
-            .collect::<Vec<_>>()
-    };
+    let mut run_in =
+        |k: u32, extra: &dyn Fn(usize) -> f64, net: &str, nets: &[(&str, &str, &[&str])]| {
+            let t = t0().add_s(f64::from(k)); // 1 Hz: the troposphere at the user barely moves
+            let sigs: Vec<(Sat, Sig)> = sats
+                .iter()
+                .enumerate()
+                .map(|(i, s)| (*s, sig(0.01 * i as f64 + lam * extra(i))))
+                .collect();
+            let stations = [("A", a_pos, sigs.clone()), ("B", b_pos, sigs)];
+            let snap = snapshot(t, &store, &stations, nets);
+            let e = vrs.epoch(&snap, net, v, &store).expect("vrs");
+            // Phase minus the geometric part, cycles (what a rover differences).
+            sats.iter()
+                .map(|s| {
+                    let o = l1(&e, *s);
+                    let g = geometry(store.select(*s, t).expect("eph"), v, t).expect("geometry");
+                    let clock = SPEED_OF_LIGHT_M_S * g.state.clock_bias_s;
+                    (
+                        o.phase_cycles.expect("phase") - (g.range_m - clock) / lam,
+                        o.loss_of_lock,
+                    )
+                })
+                .collect::<Vec<_>>()
+        };
+    let mut run = |k: u32, extra: &dyn Fn(usize) -> f64, net: &str| run_in(k, extra, net, nets);
     let before = run(0, &|_| 0.0, "N1");
     // Every satellite 3 cycles up at a network change: one integer common to
     // the band, taken into the virtual ambiguity — no jump, no slip.
@@ -405,15 +407,102 @@ fn a_whole_cycle_jump_common_to_a_band_is_absorbed_and_a_single_one_is_not() {
     for (s, b) in same.iter().zip(&single) {
         assert!((s.0 - b.0 - 0.37).abs() < 0.05, "moved {}", s.0 - b.0);
     }
-    // The same 0.37-cycle common step at a change of network: taken into
-    // the virtual phase, the served phase continues.
+    // The same 0.37-cycle step at a change of network, in both networks
+    // alike: what the corrections say, not taken either.
     let back = run(4, &|i| if i == 0 { 5.74 } else { 3.74 }, "N1");
     for (s, b) in back.iter().zip(&same) {
         assert!(
-            (s.0 - b.0).abs() < 0.05,
+            (s.0 - b.0 - 0.37).abs() < 0.05,
             "moved {} at a network change",
             s.0 - b.0
         );
         assert!(!s.1);
+    }
+    // A change of network whose previous network is no longer there: the
+    // common step against the prediction is taken, the phase continues.
+    let n2_only: &[(&str, &str, &[&str])] = &[("N2", "B", &["A"])];
+    let gone = run_in(5, &|i| if i == 0 { 6.11 } else { 4.11 }, "N2", n2_only);
+    for (s, b) in gone.iter().zip(&back) {
+        assert!(
+            (s.0 - b.0).abs() < 0.05,
+            "moved {} at a change from a network that is gone",
+            s.0 - b.0
+        );
+        assert!(!s.1);
+    }
+}
+
+#[test]
+fn at_a_network_change_the_step_between_the_networks_at_that_epoch_is_taken_whatever_the_prediction(
+) {
+    let a_pos = point(0.0, 0.0, 100.0);
+    let b_pos = point(40.0, 0.0, 300.0);
+    let v = point(20.0, 5.0, 150.0);
+    let (store, sats) = store(v, 6);
+    let lam = wavelength_m(System::Gps, L1, None).expect("L1");
+    let nets: &[(&str, &str, &[&str])] = &[("N1", "A", &["B"]), ("N2", "B", &["A"])];
+    // Epochs 30 s apart whose phases wander by up to ±0.45 cycle per
+    // satellite (what the rate does not predict, like the ionosphere over
+    // 30 s); N2 carries every signal of both stations one cycle from N1's
+    // level (a per-network constant common to the band).
+    let snap_at = |k: u32| {
+        let t = t0().add_s(30.0 * f64::from(k));
+        let sigs: Vec<(Sat, Sig)> = sats
+            .iter()
+            .enumerate()
+            .map(|(i, s)| {
+                let wander = 0.45 * lam * (i as f64 * 1.7 + f64::from(k) * 2.3).sin();
+                (*s, sig(0.01 * i as f64 + wander))
+            })
+            .collect();
+        let stations = [("A", a_pos, sigs.clone()), ("B", b_pos, sigs)];
+        let mut snap = snapshot(t, &store, &stations, nets);
+        let n2 = snap.networks.get_mut("N2").expect("N2");
+        for st in ["A", "B"] {
+            let level = SignalLevel {
+                shift_cycles: 1,
+                level: LevelStatus::Leveled,
+                slip: false,
+                lock_s: 600.0,
+            };
+            n2.levels.insert(
+                st.to_string(),
+                sats.iter().map(|s| ((*s, L1), level)).collect(),
+            );
+        }
+        (t, snap)
+    };
+    // Served phase minus the geometric part (cycles) and loss of lock.
+    let served = |g: &mut VrsGenerator, k: u32, net: &str| {
+        let (t, snap) = snap_at(k);
+        let e = g.epoch(&snap, net, v, &store).expect("vrs");
+        sats.iter()
+            .map(|s| {
+                let o = l1(&e, *s);
+                let geo = geometry(store.select(*s, t).expect("eph"), v, t).expect("geometry");
+                let clock = SPEED_OF_LIGHT_M_S * geo.state.clock_bias_s;
+                (
+                    o.phase_cycles.expect("phase") - (geo.range_m - clock) / lam,
+                    o.loss_of_lock,
+                )
+            })
+            .collect::<Vec<_>>()
+    };
+    // One rover changes from N1 to N2 at epoch 2, the other stays on N1:
+    // their virtual phases stay the same, epoch by epoch.
+    let mut switching = VrsGenerator::new(v, opts());
+    let mut staying = VrsGenerator::new(v, opts());
+    for k in 0..5 {
+        let net = if k < 2 { "N1" } else { "N2" };
+        let a = served(&mut switching, k, net);
+        let b = served(&mut staying, k, "N1");
+        for (i, ((x, lost), (y, _))) in a.iter().zip(&b).enumerate() {
+            assert!(
+                (x - y).abs() < 1e-6,
+                "epoch {k}, satellite {i}: the rover that changed network is {} cycles off",
+                x - y
+            );
+            assert!(!lost, "epoch {k}, satellite {i}: loss of lock");
+        }
     }
 }
