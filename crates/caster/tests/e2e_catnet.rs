@@ -14,7 +14,7 @@
 //! clock); times of week stay, so `convbin -tr 2010/03/18` gives the
 //! recording its 2010 times back.
 //!
-//! Window 07:00–11:00 GPST (480 epochs at 30 s), switch at 09:00,
+//! Window 07:00–11:00 GPST (480 epochs at 30 s), switch at 10:00,
 //! statistics after 08:00 (the engine's network AR and the rover's float
 //! solution converge in the first hour). Data time runs at
 //! [`SPEED`] × wall time; the pin is sent when the recorded stream reaches
@@ -380,7 +380,15 @@ fn evaluate(leveling: &str, run: &Run) -> serde_json::Value {
     let rover_obs = unpacked("rinex/catnet_2010-03-18/MATA0770.10o.gz", &run.dir);
     let nav = unpacked("rinex/catnet_2010-03-18/brdc0770.10n.gz", &run.dir);
     let pos = run.dir.join("mata.pos");
-    rnx2rtkp(&rover_obs, &obs, &[&nav], base, (start, end), &pos);
+    rnx2rtkp(
+        &rover_obs,
+        &obs,
+        &[&nav],
+        base,
+        (start, end),
+        RoverAr::Continuous,
+        &pos,
+    );
     let sol = rover::read_pos(&pos).expect("rnx2rtkp solution");
     let opts = RoverOptions {
         from: Some(start),
@@ -391,8 +399,8 @@ fn evaluate(leveling: &str, run: &Run) -> serde_json::Value {
         rover::evaluate(&sol, &Truth::Fixed(mata), &opts, &pos).expect("eval rover");
     let switch_at = run.switch_at;
     let sw = switch_stats(&errors, switch_at, SWITCH_WINDOW);
-    let tol_h = jump_tolerance(sw.step_h_rms_m, sw.step_h_max_m, 0.03);
-    let tol_v = jump_tolerance(sw.step_v_rms_m, sw.step_v_max_m, 0.05);
+    let tol_h = jump_tolerance(sw.step_h_rms_m, 0.03);
+    let tol_v = jump_tolerance(sw.step_v_rms_m, 0.05);
     let summary = json!({
         "suite": "catnet",
         "leveling": leveling,
@@ -441,8 +449,10 @@ fn evaluate(leveling: &str, run: &Run) -> serde_json::Value {
     summary
 }
 
+/// The mission's claim on real data: with leveling the rover keeps its
+/// virtual station, its fix and its position through the network change.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn leveled_vrs_keeps_its_station_id_through_a_pinned_network_change() {
+async fn leveled_vrs_keeps_its_station_id_and_the_fix_through_a_pinned_network_change() {
     let run = run("master").await;
     let s = evaluate("master", &run);
     assert_eq!(
@@ -450,23 +460,6 @@ async fn leveled_vrs_keeps_its_station_id_through_a_pinned_network_change() {
         "with leveling the station ID survives the switch: {s}"
     );
     assert!(s["fix_rate"].as_f64().unwrap_or(0.0) > 0.5, "{s}");
-    if s["switch"]["fix_kept"].as_bool() != Some(true) {
-        eprintln!(
-            "KNOWN DEFECT (issue #7 open): the rover's fix did not survive the switch; \
-             `cargo test -p cnrtk-caster --test e2e_catnet -- --ignored` asserts it"
-        );
-    }
-}
-
-/// The mission's claim on real data. Known to fail: the virtual phases of
-/// every satellite step by the same whole number of L1/L2 cycles at the
-/// switch (invisible in double differences, but RTKLIB's geometry-free slip
-/// detector resets every ambiguity) — see docs/verification.md.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "KNOWN DEFECT (issue #7 open): the fix is lost at the network change"]
-async fn leveled_vrs_keeps_the_fix_through_a_pinned_network_change() {
-    let run = run("master").await;
-    let s = evaluate("master", &run);
     let sw = &s["switch"];
     assert!(
         sw["fix_kept"].as_bool() == Some(true),

@@ -242,22 +242,45 @@ pub fn convbin(rtcm: &Path, near: GpsTime, out_obs: &Path, out_nav: &Path) -> us
         .count()
 }
 
+/// How the rover engine resolves its ambiguities.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum RoverAr {
+    /// RTKLIB's default: continuous, each epoch anew, no hold.
+    Continuous,
+    /// Fix-and-hold (`-h`), a satellite entering ambiguity resolution only
+    /// after this many epochs of lock (`pos2-arlockcnt`): how a moving
+    /// rover keeps its fix while satellites are added to what it receives.
+    HoldAfterLock(u32),
+}
+
 /// `rnx2rtkp` kinematic GPS L1/L2 (`-p 2 -f 2 -sys G`, 15° mask,
-/// continuous ambiguity resolution: RTKLIB's default, no `-h`), ECEF
-/// output with GPST times (`-e`), the base at `base_ecef_m` (the stream's
-/// 1006), over `[from, to]`.
+/// ambiguity resolution as `ar` says), ECEF output with GPST times (`-e`),
+/// the base at `base_ecef_m` (the stream's 1006), over `[from, to]`.
 pub fn rnx2rtkp(
     rover_obs: &Path,
     base_obs: &Path,
     nav: &[&Path],
     base_ecef_m: [f64; 3],
     window: (GpsTime, GpsTime),
+    ar: RoverAr,
     out_pos: &Path,
 ) {
     require("rnx2rtkp");
     let [d0, t0] = rtklib_time(window.0);
     let [d1, t1] = rtklib_time(window.1);
-    let o = Command::new("rnx2rtkp")
+    let mut cmd = Command::new("rnx2rtkp");
+    if let RoverAr::HoldAfterLock(epochs) = ar {
+        // A configuration file sets every option it does not name to
+        // RTKLIB's table defaults, the output time form among them.
+        let conf = out_pos.with_extension("conf");
+        std::fs::write(
+            &conf,
+            format!("pos2-arlockcnt     ={epochs}\nout-timeform       =tow\n"),
+        )
+        .expect("rnx2rtkp configuration");
+        cmd.arg("-k").arg(&conf).arg("-h");
+    }
+    let o = cmd
         .args(["-p", "2", "-f", "2", "-m", "15", "-sys", "G", "-e"])
         .args(["-ts", &d0, &t0, "-te", &d1, &t1])
         .arg("-r")
@@ -460,10 +483,11 @@ pub fn switch_json(sw: &SwitchStats, tol_h_m: f64, tol_v_m: f64) -> serde_json::
 }
 
 /// The largest step between consecutive fixed epochs allowed at a switch:
-/// four times the RMS step measured away from it, at least the largest
-/// step seen away from it, and never below `floor_m`.
-pub fn jump_tolerance(rms_m: f64, max_m: f64, floor_m: f64) -> f64 {
-    let t = (4.0 * rms_m).max(max_m);
+/// four times the RMS step measured away from it, never below `floor_m`.
+/// (Not the largest step seen away from it: one wrong fix elsewhere in the
+/// run would excuse any jump at the switch.)
+pub fn jump_tolerance(rms_m: f64, floor_m: f64) -> f64 {
+    let t = 4.0 * rms_m;
     if t.is_finite() {
         t.max(floor_m)
     } else {
