@@ -455,39 +455,15 @@ fn evaluate(leveling: &str, run: &Run) -> serde_json::Value {
 async fn leveled_vrs_keeps_its_station_id_and_the_fix_through_a_pinned_network_change() {
     let run = run("master").await;
     let s = evaluate("master", &run);
-    assert_eq!(
-        s["station_ids_before"], s["station_ids_after"],
-        "with leveling the station ID survives the switch: {s}"
-    );
+    assert_switch_survived(&s);
     assert!(s["fix_rate"].as_f64().unwrap_or(0.0) > 0.5, "{s}");
-    let sw = &s["switch"];
-    assert!(
-        sw["fix_kept"].as_bool() == Some(true),
-        "the fix did not survive the switch: {s}"
-    );
-    let f = |k: &str| sw[k].as_f64().unwrap_or(f64::NAN);
-    assert!(
-        f("jump_h_m") <= f("tolerance_h_m") && f("jump_v_m") <= f("tolerance_v_m"),
-        "position jump at the switch: {s}"
-    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn unleveled_vrs_announces_a_new_station_at_a_pinned_network_change() {
     let run = run("off").await;
     let s = evaluate("off", &run);
-    let before = s["station_ids_before"]
-        .as_array()
-        .cloned()
-        .unwrap_or_default();
-    let after = s["station_ids_after"]
-        .as_array()
-        .cloned()
-        .unwrap_or_default();
-    assert!(
-        !after.iter().all(|id| before.contains(id)),
-        "with leveling off the switch must announce a new station ID: {s}"
-    );
+    assert_new_station_announced(&s);
 }
 
 /// The states `/status` gave while the recording was inside `[from, to)`,

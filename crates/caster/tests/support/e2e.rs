@@ -482,6 +482,42 @@ pub fn switch_json(sw: &SwitchStats, tol_h_m: f64, tol_v_m: f64) -> serde_json::
     })
 }
 
+/// With leveling, from a run's summary (`station_ids_*`, `switch` as
+/// [`switch_json`] writes it): the rover keeps its virtual station, its
+/// fix and its position through the switch.
+pub fn assert_switch_survived(s: &serde_json::Value) {
+    assert_eq!(
+        s["station_ids_before"], s["station_ids_after"],
+        "with leveling the station ID survives the switch: {s}"
+    );
+    let sw = &s["switch"];
+    assert!(
+        sw["fix_kept"].as_bool() == Some(true),
+        "the fix did not survive the switch: {s}"
+    );
+    let f = |k: &str| sw[k].as_f64().unwrap_or(f64::NAN);
+    assert!(
+        f("jump_h_m") <= f("tolerance_h_m") && f("jump_v_m") <= f("tolerance_v_m"),
+        "position jump at the switch: {s}"
+    );
+}
+
+/// Without leveling: the switch announces a new station ID.
+pub fn assert_new_station_announced(s: &serde_json::Value) {
+    let before = s["station_ids_before"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default();
+    let after = s["station_ids_after"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default();
+    assert!(
+        !after.iter().all(|id| before.contains(id)),
+        "with leveling off the switch must announce a new station ID: {s}"
+    );
+}
+
 /// The largest step between consecutive fixed epochs allowed at a switch:
 /// four times the RMS step measured away from it, never below `floor_m`.
 /// (Not the largest step seen away from it: one wrong fix elsewhere in the
