@@ -16,7 +16,8 @@ commands:
                                                 play a scenario's stations as live NTRIP sources
   sim --layout korea70|metro2|FILE --seed N --out DIR [--start T] [--duration S] [--interval S]
       [--scenario-out FILE] [--nav FILE] [--mask DEG] [--slip-rate PER_H] [--gap-rate PER_H]
-                                                simulated stations, users and vehicles with known truth
+      [--systems G,E,C]                         simulated stations, users and vehicles with known truth
+                                                (systems: default those with ephemerides in --nav)
       [--upload HOST:PORT --password-env VAR | --serve ADDR] [--ntrip-version 1|2] [--speed X]
       [--live-users]                            ... and stream the stations live while simulating
   eval rover --pos FILE.pos (--ref X,Y,Z | --ref-track TRACK.csv | --scenario FILE)

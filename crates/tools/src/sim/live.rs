@@ -8,8 +8,8 @@
 //! connects).
 //!
 //! What is sent is exactly what the `ID.rtcm3` files get (1006 every
-//! `arp_every_s`, each new ephemeris as RTCM 1019, MSM7), epoch by epoch
-//! on one shared clock: epoch `t` of every station is handed over before
+//! `arp_every_s`, each new ephemeris as RTCM 1019 / 1046 / 1042, MSM7
+//! 1077 / 1097 / 1127), epoch by epoch on one shared clock: epoch `t` of every station is handed over before
 //! any station's `t + interval`, at wall time `(t − start) / speed` after
 //! the first (`speed = 0`: as fast as the receiver accepts). A receiver
 //! that connects later (or an upload that reconnects) first gets the latest

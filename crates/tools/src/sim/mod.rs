@@ -1,11 +1,18 @@
 //! `cnrtk sim`: synthetic reference stations, static users and vehicles with
 //! known truth (DESIGN §4, issue #6 item 1).
 //!
-//! Satellites are the GPS satellites of a real broadcast navigation file
-//! (default: CatNet `brdc0770.10n.gz`, 2010-03-18); the "true" orbit and clock
+//! Satellites are the GPS, Galileo and BeiDou satellites of a real
+//! broadcast navigation file (default: CatNet `brdc0770.10n.gz`, 2010-03-18,
+//! GPS only; for all three systems the mixed RINEX 3.04 file of the Hong Kong
+//! CORS HKSC, [`MULTI_GNSS_NAV`], with ephemerides of all three systems from
+//! about 01:00 to 06:00 GPST on 2021-06-10, [`MULTI_GNSS_START`]). Which
+//! systems are simulated is [`SimOptions::systems`] (`--systems G,E,C`);
+//! by default every system of [`SIM_SYSTEMS`] with a healthy ephemeris at
+//! the start, so the CatNet default stays GPS only. The simulated signals
+//! ([`signals_of`]) are GPS L1 C/A `1C` and L2 P(Y) `2W`, Galileo E1 `1C`
+//! and E5a `5Q`, BeiDou B1I `2I` and B3I `6I`. The "true" orbit and clock
 //! are the broadcast ones plus a simulated broadcast error ([`model`]). For
-//! every receiver, satellite, signal (GPS L1 C/A `1C`, L2 P(Y) `2W`) and
-//! epoch the observations are
+//! every receiver, satellite, signal and epoch the observations are
 //!
 //! ```text
 //! P = ρ + c·dtr − c·dts + orbit − c·δts + T + I_f + mp_P + ε_P
@@ -15,22 +22,47 @@
 //! with ρ the geometric range from the receiver at the true reception time
 //! (epoch − dtr) to the broadcast satellite position at the transmit time
 //! (`cnrtk_gnss::travel::geometry`: light time, Sagnac), dts the broadcast
-//! clock (with relativity), N an integer per receiver/satellite/signal arc.
-//! The truth file has every term of that sum, so a test can rebuild the
-//! phase. Everything comes from the seeded counter-based [`rng`], so one
+//! clock (with relativity, no group delay), I_f the ionosphere of the shared
+//! STEC scaled by 1/f² of the signal's carrier, N an integer per
+//! receiver/satellite/signal arc. The error model is the same for every
+//! system. The truth file has every term of that sum, so a test can rebuild
+//! the phase. Everything comes from the seeded counter-based [`rng`], so one
 //! seed gives byte-identical files.
+//!
+//! Orbits: at every epoch each satellite's broadcast orbit is the ephemeris
+//! `EphemerisStore::select` picks for that epoch from the navigation file
+//! (nearest toe within the system's validity; Galileo: the latest I/NAV
+//! batch with toe ≤ t), and that very ephemeris is what the station
+//! broadcasts: whenever the choice changes the new one goes out (1019 GPS,
+//! 1046 Galileo I/NAV, 1042 BeiDou) before the epoch's MSM7, and the
+//! navigation file is copied to the output. Nothing is shifted or
+//! extrapolated. Galileo and BeiDou ephemerides are flown as they come out
+//! of their RTCM message ([`broadcast_store`]), so a decoder of the stream
+//! gets bit for bit the orbits and clocks the observations were made from
+//! (from the copied file, within ~0.1 mm); the
+//! simulated window must lie where the file has ephemerides (for the HKSC
+//! file about 01:00–06:00 GPST; satellites whose ephemeris is missing or
+//! unhealthy at an epoch are not simulated at that epoch). A switch of
+//! ephemeris moves the broadcast orbit by its fit difference (cm–dm); the
+//! truth file's `range_m` follows it. Times: every output time is GPST (the
+//! RINEX epochs, the truth `gps_week`/`tow_s`); the MSM7 epoch fields are
+//! the systems' own (Galileo GST = GPST seconds, BeiDou BDT = GPST − 14 s,
+//! `cnrtk_proto::msm_encode`), BeiDou toe/toc BDT in 1042.
 //!
 //! A vehicle's antenna is where its track puts it at the true reception
 //! time; `ID_track.csv` gives that position with both the epoch and the true
-//! time. GPS only for now: the Galileo/BeiDou navigation data in the shared
-//! folder covers only minutes.
+//! time.
 //!
-//! Outputs in `--out DIR`: `ID.obs` (RINEX 3.03) per receiver, `ID.rtcm3`
-//! (1006 + 1019 + MSM7) per station and user, `truth.csv`, `receivers.csv`,
+//! Outputs in `--out DIR`: `ID.obs` (RINEX 3.03, mixed when several
+//! systems) per receiver, `ID.rtcm3` (1006 + ephemerides + MSM7 1077, 1097,
+//! 1127 in that order, DF393 set on all but the epoch's last) per station
+//! and user, `truth.csv`, `receivers.csv`,
 //! per vehicle `ID_track.csv` and `ID.nmea` (GGA), a copy of the navigation
 //! file, and with `--scenario-out FILE` a scenario file (DESIGN §4).
 //! With `--upload` or `--serve` the stations' RTCM is also streamed live
-//! while it is generated ([`live`]).
+//! while it is generated ([`live`]). (The network engine resolves GPS only;
+//! it carries the Galileo and BeiDou observations as float, so they are
+//! there for rover engines and tests, not served by the VRS.)
 
 pub mod layout;
 pub mod live;
@@ -85,8 +117,16 @@ pub enum SimError {
     BadNetwork { network: String },
     #[error("station {id:?}: RTCM station id {rtcm_id} exceeds 4095")]
     BadRtcmId { id: String, rtcm_id: u16 },
-    #[error("no healthy GPS ephemeris in {path} at {time}")]
-    NoEphemeris { path: PathBuf, time: GpsTime },
+    #[error("no healthy {system:?} ephemeris in {path} at {time}")]
+    NoEphemeris {
+        system: System,
+        path: PathBuf,
+        time: GpsTime,
+    },
+    #[error("no simulated system has a healthy ephemeris in {path} at {time}")]
+    NoSystem { path: PathBuf, time: GpsTime },
+    #[error("system {system:?} cannot be simulated (only GPS, Galileo, BeiDou)")]
+    UnsupportedSystem { system: System },
     #[error("bad value for --{option}: {value:?}")]
     BadOption { option: &'static str, value: String },
     #[error("writing the scenario file: {message}")]
@@ -128,11 +168,34 @@ pub trait EpochSink {
 
 /// The simulated signals: GPS L1 C/A and L2 P(Y) (what CatNet-era receivers track).
 pub const SIGNALS: [SignalCode; 2] = [SignalCode::new('1', 'C'), SignalCode::new('2', 'W')];
+/// The simulated Galileo signals: E1 C (pilot) and E5a Q (pilot).
+pub const GALILEO_SIGNALS: [SignalCode; 2] = [SignalCode::new('1', 'C'), SignalCode::new('5', 'Q')];
+/// The simulated BeiDou signals: B1I and B3I (the B3I is what the broadcast
+/// clock refers to).
+pub const BEIDOU_SIGNALS: [SignalCode; 2] = [SignalCode::new('2', 'I'), SignalCode::new('6', 'I')];
+/// The systems the simulator can simulate, in output order.
+pub const SIM_SYSTEMS: [System; 3] = [System::Gps, System::Galileo, System::BeiDou];
+
+/// The simulated signals of a system (empty for a system not simulated).
+pub fn signals_of(system: System) -> &'static [SignalCode] {
+    match system {
+        System::Gps => &SIGNALS,
+        System::Galileo => &GALILEO_SIGNALS,
+        System::BeiDou => &BEIDOU_SIGNALS,
+        _ => &[],
+    }
+}
 
 /// Default navigation file, relative to the data directory.
 pub const DEFAULT_NAV: &str = "rinex/catnet_2010-03-18/brdc0770.10n.gz";
 /// Default start, GPST.
 pub const DEFAULT_START: &str = "2010-03-18T02:00:00";
+/// A navigation file with GPS, Galileo and BeiDou ephemerides (relative to
+/// the data directory): the mixed RINEX 3.04 file of the Hong Kong CORS
+/// HKSC, 2021-06-10, usable from about 01:00 to 06:00 GPST.
+pub const MULTI_GNSS_NAV: &str = "rover/hongkong_2021-06-10_f9p/hksc1610.nav.gz";
+/// A start, GPST, that suits [`MULTI_GNSS_NAV`].
+pub const MULTI_GNSS_START: &str = "2021-06-10T02:00:00";
 
 /// What to simulate.
 #[derive(Debug, Clone)]
@@ -152,6 +215,9 @@ pub struct SimOptions {
     /// 1006 repetition, seconds.
     pub arp_every_s: f64,
     pub scenario_out: Option<PathBuf>,
+    /// The systems to simulate (of [`SIM_SYSTEMS`]); `None`: every one of
+    /// them with a healthy ephemeris at the start.
+    pub systems: Option<Vec<System>>,
 }
 
 impl SimOptions {
@@ -170,6 +236,7 @@ impl SimOptions {
             gap_rate_per_h: 0.5,
             arp_every_s: 30.0,
             scenario_out: None,
+            systems: None,
         }
     }
 
@@ -241,7 +308,9 @@ struct Receiver {
     gap_until: Option<u64>,
     prev_clock_s: Option<f64>,
     arcs: BTreeMap<(Sat, usize), Arc>,
-    sent_iode: BTreeMap<Sat, u32>,
+    /// Issue of data and toe (whole GPS seconds) of the ephemeris last sent
+    /// per satellite: BeiDou AODE can repeat from one hourly toe to the next.
+    sent_eph: BTreeMap<Sat, (u32, i64)>,
     rinex: Output,
     rtcm: Option<Output>,
     track: Option<Output>,
@@ -313,7 +382,7 @@ pub fn simulate_with(
     };
     std::fs::create_dir_all(&opts.out_dir).map_err(io(&opts.out_dir))?;
     let nav = read_nav(&opts.nav_path)?;
-    let store: EphemerisStore = nav.store();
+    let store = broadcast_store(&nav.ephemerides);
     let nav_name = opts
         .nav_path
         .file_name()
@@ -321,24 +390,25 @@ pub fn simulate_with(
     std::fs::copy(&opts.nav_path, opts.out_dir.join(&nav_name))
         .map_err(io(&opts.out_dir.join(&nav_name)))?;
 
-    let mut gps: Vec<Sat> = store.sats().filter(|s| s.system == System::Gps).collect();
-    gps.sort();
-    gps.dedup();
-    if !gps.iter().any(|s| store.select(*s, opts.start).is_some()) {
-        return Err(SimError::NoEphemeris {
-            path: opts.nav_path.clone(),
-            time: opts.start,
-        });
-    }
+    let systems = choose_systems(opts, &store)?;
+    let mut all_sats: Vec<Sat> = store
+        .sats()
+        .filter(|s| systems.contains(&s.system))
+        .collect();
+    all_sats.sort_by_key(|s| (SIM_SYSTEMS.iter().position(|x| *x == s.system), s.prn));
+    all_sats.dedup();
 
     let layout = &opts.layout;
     let centre = centroid(layout);
     let model = ErrorModel::new(opts.seed, centre);
     let epochs = opts.epochs();
-    let types = vec![rinex_out::ObsTypes {
-        system: System::Gps,
-        signals: SIGNALS.iter().map(|s| s.to_string()).collect(),
-    }];
+    let types: Vec<rinex_out::ObsTypes> = systems
+        .iter()
+        .map(|&system| rinex_out::ObsTypes {
+            system,
+            signals: signals_of(system).iter().map(|s| s.to_string()).collect(),
+        })
+        .collect();
 
     let mut receivers = Vec::new();
     let sites = layout
@@ -388,7 +458,7 @@ pub fn simulate_with(
         let tau_s = k as f64 * opts.interval_s;
         let t = opts.start.add_s(tau_s);
         let doy = fractional_day_of_year(t);
-        let sats = usable_sats(&store, &gps, t);
+        let sats = usable_sats(&store, &all_sats, t);
         for rx in receivers.iter_mut() {
             let (dtr_s, drift) = model.receiver_clock_s(rx.key, tau_s);
             if let Some(prev) = rx.prev_clock_s {
@@ -444,14 +514,20 @@ pub fn simulate_with(
                 let Ok(geo) = geometry(eph, pos_ecef, t_true) else {
                     continue;
                 };
+                let sys_signals = signals_of(sat.system);
                 if geo.elevation_rad < mask_rad {
-                    for j in 0..SIGNALS.len() {
+                    for j in 0..sys_signals.len() {
                         rx.arcs.remove(&(sat, j));
                     }
                     continue;
                 }
-                if rx.sent_iode.get(&sat) != Some(&eph.iode()) {
-                    rx.sent_iode.insert(sat, eph.iode());
+                let toe = eph.toe();
+                let issue = (
+                    eph.iode(),
+                    (f64::from(toe.week()) * 604_800.0 + toe.tow_s()).round() as i64,
+                );
+                if rx.sent_eph.get(&sat) != Some(&issue) {
+                    rx.sent_eph.insert(sat, issue);
                     new_ephs.push(eph.clone());
                 }
                 let sk = sat_key(sat);
@@ -471,10 +547,10 @@ pub fn simulate_with(
                 let range_rate = dot(geo.los_unit, sub(geo.state.vel_ecef_m_s, vel))
                     + C_M_S * (drift - geo.state.clock_drift);
                 let mut signals = Vec::new();
-                for (j, code) in SIGNALS.iter().enumerate() {
+                for (j, code) in sys_signals.iter().enumerate() {
                     let (Some(f_hz), Some(lambda)) = (
-                        carrier_hz(System::Gps, *code, None),
-                        wavelength_m(System::Gps, *code, None),
+                        carrier_hz(sat.system, *code, None),
+                        wavelength_m(sat.system, *code, None),
                     ) else {
                         continue;
                     };
@@ -571,7 +647,7 @@ pub fn simulate_with(
                         itrf_year: 0,
                         gps: true,
                         glonass: false,
-                        galileo: false,
+                        galileo: systems.contains(&System::Galileo),
                         reference_station_virtual: false,
                         pos_ecef_m: pos_ecef,
                         single_receiver_oscillator: true,
@@ -587,16 +663,21 @@ pub fn simulate_with(
                     bytes.extend_from_slice(&frame);
                     eph_frames.push((eph.sat(), frame));
                 }
-                let frames = encode_msm(
-                    &epoch,
-                    System::Gps,
-                    MsmKind::Msm7,
-                    station_id,
-                    &MsmEncodeOptions::default(),
-                )
-                .map_err(err)?;
-                for f in frames {
-                    bytes.extend(f);
+                for (i, &system) in systems.iter().enumerate() {
+                    // DF393: more MSMs of this epoch follow from a later system.
+                    let more = epoch
+                        .sats
+                        .iter()
+                        .any(|s| systems[i + 1..].contains(&s.sat.system));
+                    let msm_opts = MsmEncodeOptions {
+                        more_systems_follow: more,
+                        ..MsmEncodeOptions::default()
+                    };
+                    let frames = encode_msm(&epoch, system, MsmKind::Msm7, station_id, &msm_opts)
+                        .map_err(err)?;
+                    for f in frames {
+                        bytes.extend(f);
+                    }
                 }
                 rtcm.write(&bytes)?;
                 if let Some(sink) = sink.as_deref_mut() {
@@ -672,7 +753,7 @@ impl Receiver {
             gap_until: None,
             prev_clock_s: None,
             arcs: BTreeMap::new(),
-            sent_iode: BTreeMap::new(),
+            sent_eph: BTreeMap::new(),
             rinex,
             rtcm,
             track,
@@ -689,18 +770,89 @@ impl Receiver {
     }
 }
 
-/// The satellites of `gps` with a healthy ephemeris at `t`, leaving out a
+/// The systems to simulate: those asked for (each must be one of
+/// [`SIM_SYSTEMS`] and have a healthy ephemeris at the start), else every
+/// system of [`SIM_SYSTEMS`] that has one; in [`SIM_SYSTEMS`] order.
+pub fn choose_systems(opts: &SimOptions, store: &EphemerisStore) -> Result<Vec<System>, SimError> {
+    let has_eph = |system: System| {
+        store
+            .sats()
+            .any(|s| s.system == system && store.select(s, opts.start).is_some())
+    };
+    match &opts.systems {
+        Some(asked) => {
+            if let Some(&system) = asked.iter().find(|s| !SIM_SYSTEMS.contains(s)) {
+                return Err(SimError::UnsupportedSystem { system });
+            }
+            let mut out = Vec::new();
+            for system in SIM_SYSTEMS.into_iter().filter(|s| asked.contains(s)) {
+                if !has_eph(system) {
+                    return Err(SimError::NoEphemeris {
+                        system,
+                        path: opts.nav_path.clone(),
+                        time: opts.start,
+                    });
+                }
+                out.push(system);
+            }
+            if out.is_empty() {
+                return Err(SimError::NoSystem {
+                    path: opts.nav_path.clone(),
+                    time: opts.start,
+                });
+            }
+            Ok(out)
+        }
+        None => {
+            let out: Vec<System> = SIM_SYSTEMS.into_iter().filter(|s| has_eph(*s)).collect();
+            if out.is_empty() {
+                return Err(SimError::NoSystem {
+                    path: opts.nav_path.clone(),
+                    time: opts.start,
+                });
+            }
+            Ok(out)
+        }
+    }
+}
+
+/// The ephemerides the simulation flies and broadcasts: GPS ones as read
+/// from the navigation file; Galileo and BeiDou ones as they come out of
+/// their RTCM message (1045/1046, 1042: encoded, then decoded), so that the
+/// orbit and clock behind the observations are bit for bit what a decoder of
+/// the stream computes (the file's values are not all on the RTCM grid: up
+/// to ~0.1 mm of range over an hour). An ephemeris RTCM cannot carry is left
+/// out.
+pub fn broadcast_store(ephemerides: &[cnrtk_gnss::ephemeris::Ephemeris]) -> EphemerisStore {
+    let mut store = EphemerisStore::new();
+    for eph in ephemerides {
+        let sat = eph.sat();
+        if !matches!(sat.system, System::Galileo | System::BeiDou) {
+            store.insert(eph.clone());
+            continue;
+        }
+        let msg_type = cnrtk_proto::navmsg::msg_type_of(eph);
+        let decoded = cnrtk_proto::navmsg::encode(eph)
+            .and_then(|p| cnrtk_proto::navmsg::decode(msg_type, &p, eph.toe()));
+        if let Ok(d) = decoded {
+            store.insert(d);
+        }
+    }
+    store
+}
+
+/// The satellites of `sats` with a healthy ephemeris at `t`, leaving out a
 /// satellite whose broadcast orbit puts it within 1 km of a lower-numbered
 /// one: merged broadcast files (e.g. CatNet's `brdc0770.10n`) carry a few
 /// records of one satellite under another's PRN, and two satellites in one
 /// place would make a nonsensical sky.
 pub fn usable_sats<'a>(
     store: &'a EphemerisStore,
-    gps: &[Sat],
+    sats: &[Sat],
     t: GpsTime,
 ) -> Vec<(Sat, &'a cnrtk_gnss::ephemeris::Ephemeris)> {
     let mut out: Vec<(Sat, &cnrtk_gnss::ephemeris::Ephemeris, [f64; 3])> = Vec::new();
-    for &sat in gps {
+    for &sat in sats {
         let Some(eph) = store.select(sat, t) else {
             continue;
         };
@@ -795,6 +947,7 @@ fn parse_args(args: &[String]) -> anyhow::Result<Args> {
             "password-env",
             "ntrip-version",
             "speed",
+            "systems",
         ],
         &["live-users"],
     )
@@ -821,12 +974,36 @@ fn options_from(a: &Args) -> anyhow::Result<SimOptions> {
     o.slip_rate_per_h = parse_num(a, "slip-rate", o.slip_rate_per_h)?;
     o.gap_rate_per_h = parse_num(a, "gap-rate", o.gap_rate_per_h)?;
     o.scenario_out = a.optional("scenario-out").map(PathBuf::from);
+    if let Some(v) = a.optional("systems") {
+        o.systems = Some(parse_systems(v)?);
+    }
     Ok(o)
+}
+
+/// `--systems`: RINEX system letters separated by commas, e.g. `G,E,C`.
+pub fn parse_systems(text: &str) -> Result<Vec<System>, SimError> {
+    let bad = || SimError::BadOption {
+        option: "systems",
+        value: text.to_string(),
+    };
+    let mut out = Vec::new();
+    for part in text.split(',').map(str::trim) {
+        let mut chars = part.chars();
+        let (Some(c), None) = (chars.next(), chars.next()) else {
+            return Err(bad());
+        };
+        let system = System::from_letter(c.to_ascii_uppercase()).ok_or_else(bad)?;
+        if !out.contains(&system) {
+            out.push(system);
+        }
+    }
+    Ok(out)
 }
 
 /// `cnrtk sim --layout korea70|metro2|FILE --seed N --out DIR [--start T]
 /// [--duration S] [--interval S] [--scenario-out FILE] [--nav FILE]
-/// [--mask DEG] [--slip-rate PER_H] [--gap-rate PER_H] [--upload HOST:PORT
+/// [--mask DEG] [--slip-rate PER_H] [--gap-rate PER_H] [--systems G,E,C]
+/// [--upload HOST:PORT
 /// --password-env VAR | --serve ADDR] [--ntrip-version 1|2] [--speed X]
 /// [--live-users]`: simulates and prints one JSON summary line (with a
 /// `live` object when streaming).
@@ -857,6 +1034,17 @@ mod tests {
         let o = SimOptions::new(layout::metro2(), 1, PathBuf::from("x"));
         assert_eq!(crate::scenario::parse_gpst(DEFAULT_START), Some(o.start));
         assert_eq!(o.epochs(), 601);
+    }
+
+    #[test]
+    fn systems_option_takes_letters_and_rejects_the_rest() {
+        assert_eq!(
+            parse_systems("G,e, C").expect("ok"),
+            vec![System::Gps, System::Galileo, System::BeiDou]
+        );
+        assert!(parse_systems("G,X").is_err());
+        assert!(parse_systems("GE").is_err());
+        assert!(parse_systems("").is_err());
     }
 
     #[test]
