@@ -5,10 +5,14 @@
 //! interpolation point moving 10 m per epoch like a vehicle's GGA) are
 //! served 60 epochs: interpolation, synthesis and MSM7 + 1006/1033
 //! encoding per rover and epoch, on one thread, borrowing each epoch's
-//! snapshot. Prints CPU per rover-epoch, the time one core needs for all N
-//! rovers of an epoch (p50/p99 over the epochs) and the resident memory
-//! added per rover. This is the CPU part of the load; sockets are not
-//! involved.
+//! snapshot and sharing its per-epoch work (`EpochGeometry`: satellite
+//! states, the networks' served signals — built once per epoch as cnrtkd's
+//! engine thread does, timed apart). Prints CPU per rover-epoch, the
+//! shared per-epoch work, the time one core needs for all N rovers of an
+//! epoch (p50/p99 over the epochs) and the resident memory added per
+//! rover. This is the CPU part of the load; sockets are not involved.
+//! `--unshared` measures the old path (`VrsGenerator::epoch`, everything
+//! per rover) instead.
 //!
 //! `cargo run --release -p cnrtk-caster --example vrs_load -- [N]`
 
@@ -17,6 +21,8 @@ use std::time::Instant;
 use cnrtk_caster::config::MsmFormat;
 use cnrtk_caster::vrs::{encode_epoch, station_frames};
 use cnrtk_engine::driver::EngineOptions;
+use cnrtk_engine::geometry::EpochGeometry;
+use cnrtk_engine::interp::InterpOptions;
 use cnrtk_engine::snapshot::{LevelStatus, Snapshot};
 use cnrtk_engine::vrs::{VrsGenerator, VrsOptions};
 use cnrtk_gnss::coord::{ecef_to_geodetic, enu_to_ecef};
@@ -30,8 +36,10 @@ fn rss_kib() -> u64 {
 }
 
 fn main() -> anyhow::Result<()> {
+    let unshared = std::env::args().any(|a| a == "--unshared");
     let n: usize = std::env::args()
-        .nth(1)
+        .skip(1)
+        .find(|a| !a.starts_with("--"))
         .map(|a| a.parse())
         .transpose()?
         .unwrap_or(1000);
@@ -79,8 +87,12 @@ fn main() -> anyhow::Result<()> {
     let mut per_epoch_s = Vec::new();
     let mut bytes = 0usize;
     let mut sats = 0usize;
-    let t_all = Instant::now();
+    let mut shared_s = 0.0;
+    let mut total = 0.0;
     for (k, snap) in snaps.iter().enumerate() {
+        let t_shared = Instant::now();
+        let shared = EpochGeometry::new(snap, &store, &InterpOptions::default());
+        shared_s += t_shared.elapsed().as_secs_f64();
         let t0 = Instant::now();
         for (g, en) in rovers.iter_mut() {
             let user = at(en[0] + 10.0 * k as f64, en[1]);
@@ -88,22 +100,30 @@ fn main() -> anyhow::Result<()> {
             if k % 10 == 0 {
                 buf.extend_from_slice(&station_frames(1, g.pos_ecef_m(), false));
             }
-            if let Ok(epoch) = g.epoch(snap, "N1", user, &store) {
+            let epoch = if unshared {
+                g.epoch(snap, "N1", user, &store)
+            } else {
+                g.epoch_with(snap, "N1", user, &store, &shared)
+            };
+            if let Ok(epoch) = epoch {
                 sats += epoch.sats.len();
                 encode_epoch(&epoch, MsmFormat::Msm7, &mut buf);
             }
             bytes += buf.len();
         }
-        per_epoch_s.push(t0.elapsed().as_secs_f64());
+        let dt = t0.elapsed().as_secs_f64();
+        total += dt;
+        per_epoch_s.push(dt);
     }
-    let total = t_all.elapsed().as_secs_f64();
     let rss1 = rss_kib();
     per_epoch_s.sort_by(f64::total_cmp);
     let q = |p: f64| per_epoch_s[((per_epoch_s.len() - 1) as f64 * p).round() as usize];
     let rover_epochs = (n * snaps.len()) as f64;
     println!(
-        "{{\"rovers\":{n},\"epochs\":{},\"cpu_us_per_rover_epoch\":{:.2},\"epoch_all_rovers_p50_ms\":{:.1},\"epoch_all_rovers_p99_ms\":{:.1},\"bytes_per_rover_epoch\":{:.0},\"sats_per_rover_epoch\":{:.2},\"rss_kib_per_rover\":{:.2}}}",
+        "{{\"rovers\":{n},\"shared\":{},\"epochs\":{},\"shared_ms_per_epoch\":{:.3},\"cpu_us_per_rover_epoch\":{:.2},\"epoch_all_rovers_p50_ms\":{:.1},\"epoch_all_rovers_p99_ms\":{:.1},\"bytes_per_rover_epoch\":{:.0},\"sats_per_rover_epoch\":{:.2},\"rss_kib_per_rover\":{:.2}}}",
+        !unshared,
         snaps.len(),
+        shared_s / snaps.len() as f64 * 1e3,
         total / rover_epochs * 1e6,
         q(0.5) * 1e3,
         q(0.99) * 1e3,

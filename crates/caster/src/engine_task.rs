@@ -35,6 +35,7 @@ use std::sync::{Arc, Mutex, RwLock};
 use std::time::{Duration, Instant};
 
 use cnrtk_engine::driver::{Engine, EngineOptions, NetworkSummary};
+use cnrtk_engine::geometry::EpochGeometry;
 use cnrtk_engine::interp::{InterpOptions, InterpolationMethod};
 use cnrtk_engine::leveling::{LevelingMode, NetworkStatus};
 use cnrtk_engine::netar::NetworkDef;
@@ -71,6 +72,9 @@ pub struct Published {
     /// The networks' areas from the known station positions.
     pub coverage: Arc<Coverage>,
     pub summaries: BTreeMap<String, NetworkSummary>,
+    /// The per-epoch work every `vrs` session shares (satellite states,
+    /// the networks' served signals), built with the serving options.
+    pub geometry: EpochGeometry,
     /// When the engine finished the epoch (delay measurements).
     pub processed_at: Instant,
 }
@@ -247,6 +251,7 @@ impl EngineService {
             eph_reference: None,
             seq: 0,
             deadline: config.engine.epoch_deadline,
+            interp: interp_options(config),
             tx: pub_tx,
             status: status.clone(),
             metrics: metrics.clone(),
@@ -659,6 +664,9 @@ struct Runner {
     eph_reference: Option<GpsTime>,
     seq: u64,
     deadline: Duration,
+    /// The interpolation options of the `vrs` sessions (for the shared
+    /// per-epoch geometry).
+    interp: InterpOptions,
     tx: watch::Sender<Option<Arc<Published>>>,
     status: Arc<Mutex<EngineStatus>>,
     metrics: Arc<EngineMetrics>,
@@ -872,12 +880,14 @@ impl Runner {
             warn!(epoch = %p.time, took_s = took.as_secs_f64(), "engine epoch took longer than 1 s");
         }
         self.seq += 1;
+        let geometry = EpochGeometry::new(&out.snapshot, &self.store, &self.interp);
         let published = Published {
             seq: self.seq,
             snapshot: out.snapshot,
             store: self.store.clone(),
             coverage: self.coverage.clone(),
             summaries: out.summaries,
+            geometry,
             processed_at: Instant::now(),
         };
         // No receivers is fine: nobody is connected.

@@ -27,7 +27,12 @@
 //!   text body before any stream starts.
 //!
 //! Per rover and epoch the work is interpolation, synthesis and encoding
-//! on a borrowed snapshot (never a copy of it).
+//! on a borrowed snapshot (never a copy of it); what is the same for every
+//! rover of an epoch (satellite states, the networks' served signals) is
+//! built once by the engine thread and published with the snapshot
+//! (`Published::geometry`, cnrtk-engine's `EpochGeometry`). The sessions
+//! are tasks of the multi-thread runtime, so one epoch's rovers spread
+//! over the cores; each epoch goes out as one write per rover.
 
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
@@ -755,7 +760,7 @@ pub(crate) async fn serve(
                     network = Some(target.clone());
                 }
                 book.update(session_id, |v| v.pinned = pinned.clone());
-                let epoch = match generator.epoch(&p.snapshot, &target, latest, &p.store) {
+                let epoch = match generator.epoch_with(&p.snapshot, &target, latest, &p.store, &p.geometry) {
                     Ok(e) => e,
                     Err(e) => {
                         inc(&book.synthesis_errors);
@@ -870,6 +875,102 @@ async fn finish(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The shared per-epoch geometry (what cnrtkd publishes with every
+    /// epoch) gives the virtual observations of the unshared path, on the
+    /// real CatNet networks: 20 rovers within ±5 km of MATA, moving, half of
+    /// them moved from N1 to N2 halfway (the previous network is then
+    /// interpolated too), every signal level served.
+    #[test]
+    fn shared_epoch_geometry_gives_the_same_virtual_observations_on_catnet() {
+        use cnrtk_engine::driver::EngineOptions;
+        use cnrtk_engine::geometry::EpochGeometry;
+        use cnrtk_gnss::coord::enu_to_ecef;
+        use cnrtk_tools::pipeline::Recorded;
+        use cnrtk_tools::scenario::{self, parse_gpst};
+
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../config/scenarios/catnet.toml");
+        let mut scn = scenario::load(&path).expect("config/scenarios/catnet.toml");
+        scn.start = parse_gpst("2010-03-18T06:00:00");
+        scn.end = parse_gpst("2010-03-18T06:30:00");
+        let rec = Recorded::load(&scn).expect("CatNet data (CNRTK_DATA)");
+        let mut engine = rec.engine(None, EngineOptions::default()).expect("engine");
+        let feed = ["GARR", "CREU", "EBRE"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        let mut snaps = Vec::new();
+        rec.run(&mut engine, Some(&feed), |_, out| {
+            snaps.push(out.snapshot.clone())
+        });
+        let store = engine.ephemerides().clone();
+        let mata = rec.station("MATA").expect("MATA").arp_ecef_m;
+        let origin = ecef_to_geodetic(mata);
+        let at = |e: f64, n: f64| {
+            let d = enu_to_ecef(origin, [e, n, 0.0]);
+            [mata[0] + d[0], mata[1] + d[1], mata[2] + d[2]]
+        };
+        let opts = VrsOptions {
+            max_level: LevelStatus::Float,
+            ..VrsOptions::default()
+        };
+        let mut rovers: Vec<(VrsGenerator, VrsGenerator, [f64; 2])> = (0..20)
+            .map(|i| {
+                let e = ((i * 7919) % 10_000) as f64 - 5000.0;
+                let n = ((i * 104_729) % 10_000) as f64 - 5000.0;
+                let g = VrsGenerator::new(at(e, n), opts.clone());
+                (g.clone(), g, [e, n])
+            })
+            .collect();
+        let half = snaps.len() / 2;
+        let (mut compared, mut worst_m, mut worst_doppler_hz) = (0usize, 0.0f64, 0.0f64);
+        for (k, snap) in snaps.iter().enumerate() {
+            let shared = EpochGeometry::new(snap, &store, &opts.interp);
+            for (i, (plain, with, en)) in rovers.iter_mut().enumerate() {
+                let user = at(en[0] + 10.0 * k as f64, en[1]);
+                let net = if i % 2 == 1 && k >= half { "N2" } else { "N1" };
+                let a = plain.epoch(snap, net, user, &store);
+                let b = with.epoch_with(snap, net, user, &store, &shared);
+                let (a, b) = match (a, b) {
+                    (Ok(a), Ok(b)) => (a, b),
+                    (Err(x), Err(y)) => {
+                        assert_eq!(x, y);
+                        continue;
+                    }
+                    other => panic!("one path failed: {other:?}"),
+                };
+                assert_eq!(a.sats.len(), b.sats.len());
+                for (sa, sb) in a.sats.iter().zip(&b.sats) {
+                    assert_eq!(sa.sat, sb.sat);
+                    assert_eq!(sa.signals.len(), sb.signals.len());
+                    for (oa, ob) in sa.signals.iter().zip(&sb.signals) {
+                        assert_eq!(oa.code, ob.code);
+                        assert_eq!(oa.loss_of_lock, ob.loss_of_lock);
+                        assert_eq!(oa.lock_s, ob.lock_s);
+                        let lam = cnrtk_gnss::signal::wavelength_m(sa.sat.system, oa.code, None)
+                            .expect("GPS wavelength");
+                        let d = |x: Option<f64>, y: Option<f64>| match (x, y) {
+                            (Some(x), Some(y)) => (x - y).abs(),
+                            (None, None) => 0.0,
+                            _ => f64::INFINITY,
+                        };
+                        worst_m = worst_m
+                            .max(d(oa.pseudorange_m, ob.pseudorange_m))
+                            .max(d(oa.phase_cycles, ob.phase_cycles) * lam);
+                        worst_doppler_hz = worst_doppler_hz.max(d(oa.doppler_hz, ob.doppler_hz));
+                        compared += 1;
+                    }
+                }
+            }
+        }
+        assert!(compared > 10_000, "only {compared} observations compared");
+        assert!(worst_m <= 1e-4, "observations differ by up to {worst_m} m");
+        assert!(
+            worst_doppler_hz <= 1e-4,
+            "Doppler differs by up to {worst_doppler_hz} Hz"
+        );
+    }
 
     #[test]
     fn snap_rounds_to_grid_and_zero_keeps_position() {

@@ -38,7 +38,14 @@
 //!
 //! A station whose corrections are older than the snapshot (late) is
 //! extrapolated with its rates up to `max_age_s`; older, it is left out.
+//!
+//! Everything but the weights and the user's troposphere is the same for
+//! every user of a network at one epoch: [`NetworkEpoch`] holds it (the
+//! usable stations, each signal as the network serves it from all of
+//! them), built once per (network, epoch) and shared
+//! ([`crate::geometry::EpochGeometry`], [`interpolate_with_geometry`]).
 
+use crate::geometry::EpochGeometry;
 use crate::snapshot::{LevelStatus, SignalSnapshot, Snapshot, StationSnapshot};
 use crate::EngineError;
 use cnrtk_gnss::atmosphere::{fractional_day_of_year, tropo_slant_m};
@@ -365,126 +372,259 @@ pub fn interpolate_with(
     elevation_at_user: &dyn Fn(Sat, u32) -> Option<f64>,
     opts: &InterpOptions,
 ) -> Result<UserCorrections, EngineError> {
+    Ok(NetworkEpoch::new(snapshot, network, opts)?.interpolate(
+        user_ecef_m,
+        elevation_at_user,
+        opts,
+    ))
+}
+
+/// As [`interpolate`], with the per-epoch work shared between users from
+/// `shared` (built from this `snapshot` and `store`): the network's served
+/// signals and the satellites' states at the epoch, from which each user's
+/// range and elevation are a cheap correction ([`crate::geometry`]). Falls
+/// back to [`interpolate`] when `shared` is of another epoch or was built
+/// with other `max_age_s`/`tropo_restore` options.
+pub fn interpolate_with_geometry(
+    snapshot: &Snapshot,
+    network: &str,
+    user_ecef_m: [f64; 3],
+    store: &EphemerisStore,
+    shared: &EpochGeometry,
+    opts: &InterpOptions,
+) -> Result<UserCorrections, EngineError> {
+    let Some(net) = shared.network(snapshot.time, network, opts) else {
+        return interpolate(snapshot, network, user_ecef_m, store, opts);
+    };
+    let net = net.as_ref().map_err(Clone::clone)?;
+    let origin = ecef_to_geodetic(user_ecef_m);
     let t = snapshot.time;
-    let net = snapshot
-        .networks
-        .get(network)
-        .ok_or_else(|| EngineError::UnknownNetwork {
-            network: network.to_string(),
-        })?;
-    // The stations usable at t (master required).
-    let mut usable: BTreeMap<String, &StationSnapshot> = BTreeMap::new();
-    for name in net.stations() {
-        let fresh = snapshot.stations.get(name).filter(|st| {
-            let age = t - st.time;
-            (0.0..=opts.max_age_s).contains(&age)
-        });
-        match fresh {
-            Some(st) => {
-                usable.insert(name.to_string(), st);
-            }
-            None if name == net.master => {
-                return Err(EngineError::StationMissing {
-                    network: network.to_string(),
-                    station: name.to_string(),
-                })
-            }
-            None => {}
+    let elevation = |sat: Sat, iode: u32| match shared.sat(sat, iode) {
+        Some(s) => s.look(user_ecef_m).map(|l| l.elevation_rad(origin)),
+        None => {
+            let eph = store
+                .find_iode(sat, iode)
+                .or_else(|| store.select(sat, t))?;
+            geometry(eph, user_ecef_m, t).ok().map(|g| g.elevation_rad)
         }
-    }
-    let positions: BTreeMap<String, [f64; 3]> = usable
-        .iter()
-        .map(|(n, st)| (n.clone(), st.pos_ecef_m))
-        .collect();
-    let weights = station_weights(user_ecef_m, &positions, opts);
-    let w: Vec<f64> = weights.by_station.values().copied().collect();
-    let stations: Vec<(&String, &StationSnapshot)> = usable.iter().map(|(n, s)| (n, *s)).collect();
-    let master = usable
-        .get(&net.master)
-        .expect("the master is in the usable set (checked above)");
-    let user = ecef_to_geodetic(user_ecef_m);
-    let doy = fractional_day_of_year(t);
-    let mut corrections = Vec::new();
-    let mut elevations: Vec<(Sat, u32, Option<f64>)> = Vec::new();
-    for (&(sat, signal), ms) in &master.signals {
-        if net.withheld.contains(&sat) {
-            continue;
+    };
+    Ok(net.interpolate(user_ecef_m, &elevation, opts))
+}
+
+/// One satellite signal as a network serves it at the epoch, from every
+/// usable station (in the order of [`NetworkEpoch`]'s stations): what the
+/// interpolation needs that does not depend on the user.
+#[derive(Debug, Clone, PartialEq)]
+struct ServedSignal {
+    sat: Sat,
+    signal: SignalCode,
+    iode: u32,
+    wavelength_m: Option<f64>,
+    /// At the snapshot time, the troposphere model taken out (when restored).
+    codes_m: Vec<Option<f64>>,
+    phases_m: Vec<Option<f64>>,
+    code_rates_m_s: Vec<Option<f64>>,
+    phase_rates_m_s: Vec<Option<f64>>,
+    slip: bool,
+    lock_s: f64,
+    level: LevelStatus,
+    ambiguities: Vec<(String, Option<i64>)>,
+}
+
+/// The part of a network's interpolation at one epoch that is the same for
+/// every user: the usable stations (fresh, master required) and each
+/// satellite signal as the network serves it from all of them
+/// (`NetworkSnapshot::signal`, extrapolated to the epoch, the troposphere
+/// model taken out). Built once per (network, epoch), it is shared by all
+/// users of the network.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NetworkEpoch {
+    time: GpsTime,
+    network: String,
+    /// Usable stations' positions, by name.
+    positions: BTreeMap<String, [f64; 3]>,
+    signals: Vec<ServedSignal>,
+    /// The options the signals were prepared with.
+    max_age_s: f64,
+    tropo_restore: bool,
+}
+
+impl NetworkEpoch {
+    /// The served signals of `network` in `snapshot`; an error when the
+    /// network is unknown or its master's corrections are missing or older
+    /// than `opts.max_age_s`.
+    pub fn new(
+        snapshot: &Snapshot,
+        network: &str,
+        opts: &InterpOptions,
+    ) -> Result<NetworkEpoch, EngineError> {
+        let t = snapshot.time;
+        let net = snapshot
+            .networks
+            .get(network)
+            .ok_or_else(|| EngineError::UnknownNetwork {
+                network: network.to_string(),
+            })?;
+        // The stations usable at t (master required).
+        let mut usable: BTreeMap<&str, &StationSnapshot> = BTreeMap::new();
+        for name in net.stations() {
+            let fresh = snapshot.stations.get(name).filter(|st| {
+                let age = t - st.time;
+                (0.0..=opts.max_age_s).contains(&age)
+            });
+            match fresh {
+                Some(st) => {
+                    usable.insert(name, st);
+                }
+                None if name == net.master => {
+                    return Err(EngineError::StationMissing {
+                        network: network.to_string(),
+                        station: name.to_string(),
+                    })
+                }
+                None => {}
+            }
         }
-        // Every contributing station must have the signal, on the same orbit.
-        // Each as the network serves it (on the network's or the common level).
-        let per: Option<Vec<Cow<'_, SignalSnapshot>>> = stations
+        let positions: BTreeMap<String, [f64; 3]> = usable
             .iter()
-            .map(|(name, st)| {
-                st.signals
-                    .get(&(sat, signal))
-                    .filter(|s| s.iode == ms.iode)
-                    .map(|s| net.signal(name, (sat, signal), s))
-            })
+            .map(|(n, st)| (n.to_string(), st.pos_ecef_m))
             .collect();
-        let Some(per) = per else { continue };
-        // One orbit evaluation per satellite, not per signal.
-        let el_u = match elevations.iter().find(|e| e.0 == sat && e.1 == ms.iode) {
-            Some(e) => e.2,
-            None => {
-                let el = elevation_at_user(sat, ms.iode);
-                elevations.push((sat, ms.iode, el));
-                el
+        let master = usable
+            .get(net.master.as_str())
+            .expect("the master is in the usable set (checked above)");
+        let mut signals = Vec::new();
+        for (&(sat, signal), ms) in &master.signals {
+            if net.withheld.contains(&sat) {
+                continue;
             }
-        };
-        let Some(el_u) = el_u else {
-            continue;
-        };
-        let tropo_u = if opts.tropo_restore {
-            tropo_slant_m(user, el_u, doy)
-        } else {
-            0.0
-        };
-        let mut codes = Vec::with_capacity(per.len());
-        let mut phases = Vec::with_capacity(per.len());
-        for ((_, st), s) in stations.iter().zip(&per) {
-            let (c, p) = at_time(st, s, t);
-            let tropo = if opts.tropo_restore { s.tropo_m } else { 0.0 };
-            codes.push(c.map(|c| c - tropo));
-            phases.push(p.map(|p| p - tropo));
-        }
-        let code_m = weighted(&codes, &w).map(|v| v + tropo_u);
-        let phase_m = weighted(&phases, &w).map(|v| v + tropo_u);
-        if code_m.is_none() && phase_m.is_none() {
-            continue;
-        }
-        let code_rates: Vec<Option<f64>> = per.iter().map(|s| s.code_rate_m_s).collect();
-        let phase_rates: Vec<Option<f64>> = per.iter().map(|s| s.phase_rate_m_s).collect();
-        corrections.push(UserCorrection {
-            sat,
-            signal,
-            code_m,
-            phase_m,
-            code_rate_m_s: weighted(&code_rates, &w),
-            phase_rate_m_s: weighted(&phase_rates, &w),
-            wavelength_m: ms.wavelength_m,
-            elevation_rad: el_u,
-            tropo_m: tropo_u,
-            iode: ms.iode,
-            slip: per.iter().any(|s| s.slip),
-            lock_s: per.iter().map(|s| s.lock_s).fold(f64::INFINITY, f64::min),
-            level: per
+            // Every contributing station must have the signal, on the same
+            // orbit. Each as the network serves it (on the network's or the
+            // common level).
+            let per: Option<Vec<Cow<'_, SignalSnapshot>>> = usable
                 .iter()
-                .map(|s| s.level)
-                .max()
-                .unwrap_or(LevelStatus::Float),
-            ambiguities: stations
-                .iter()
-                .zip(&per)
-                .map(|((n, _), s)| ((*n).clone(), s.ambiguity_cycles))
-                .collect(),
-        });
+                .map(|(name, st)| {
+                    st.signals
+                        .get(&(sat, signal))
+                        .filter(|s| s.iode == ms.iode)
+                        .map(|s| net.signal(name, (sat, signal), s))
+                })
+                .collect();
+            let Some(per) = per else { continue };
+            let mut codes_m = Vec::with_capacity(per.len());
+            let mut phases_m = Vec::with_capacity(per.len());
+            for (st, s) in usable.values().zip(&per) {
+                let (c, p) = at_time(st, s, t);
+                let tropo = if opts.tropo_restore { s.tropo_m } else { 0.0 };
+                codes_m.push(c.map(|c| c - tropo));
+                phases_m.push(p.map(|p| p - tropo));
+            }
+            // A weighted sum is missing when any of its values is.
+            if codes_m.iter().any(Option::is_none) && phases_m.iter().any(Option::is_none) {
+                continue;
+            }
+            signals.push(ServedSignal {
+                sat,
+                signal,
+                iode: ms.iode,
+                wavelength_m: ms.wavelength_m,
+                codes_m,
+                phases_m,
+                code_rates_m_s: per.iter().map(|s| s.code_rate_m_s).collect(),
+                phase_rates_m_s: per.iter().map(|s| s.phase_rate_m_s).collect(),
+                slip: per.iter().any(|s| s.slip),
+                lock_s: per.iter().map(|s| s.lock_s).fold(f64::INFINITY, f64::min),
+                level: per
+                    .iter()
+                    .map(|s| s.level)
+                    .max()
+                    .unwrap_or(LevelStatus::Float),
+                ambiguities: usable
+                    .keys()
+                    .zip(&per)
+                    .map(|(n, s)| (n.to_string(), s.ambiguity_cycles))
+                    .collect(),
+            });
+        }
+        Ok(NetworkEpoch {
+            time: t,
+            network: network.to_string(),
+            positions,
+            signals,
+            max_age_s: opts.max_age_s,
+            tropo_restore: opts.tropo_restore,
+        })
     }
-    Ok(UserCorrections {
-        time: t,
-        network: network.to_string(),
-        weights,
-        corrections,
-    })
+
+    /// The epoch.
+    pub fn time(&self) -> GpsTime {
+        self.time
+    }
+
+    /// Whether this was prepared with the options of `opts` that matter
+    /// before the user is known.
+    pub fn prepared_for(&self, opts: &InterpOptions) -> bool {
+        self.max_age_s == opts.max_age_s && self.tropo_restore == opts.tropo_restore
+    }
+
+    /// The user corrections at `user_ecef_m`, the user's elevation of a
+    /// satellite (given its IODE) from `elevation_at_user` (satellites it
+    /// gives `None` for are left out). `opts` should be those the network
+    /// epoch was built with ([`Self::prepared_for`]); its weighting options
+    /// are taken from here.
+    pub fn interpolate(
+        &self,
+        user_ecef_m: [f64; 3],
+        elevation_at_user: &dyn Fn(Sat, u32) -> Option<f64>,
+        opts: &InterpOptions,
+    ) -> UserCorrections {
+        let weights = station_weights(user_ecef_m, &self.positions, opts);
+        let w: Vec<f64> = weights.by_station.values().copied().collect();
+        let user = ecef_to_geodetic(user_ecef_m);
+        let doy = fractional_day_of_year(self.time);
+        let mut corrections = Vec::with_capacity(self.signals.len());
+        let mut elevations: Vec<(Sat, u32, Option<f64>)> = Vec::new();
+        for s in &self.signals {
+            // One orbit evaluation per satellite, not per signal.
+            let el_u = match elevations.iter().find(|e| e.0 == s.sat && e.1 == s.iode) {
+                Some(e) => e.2,
+                None => {
+                    let el = elevation_at_user(s.sat, s.iode);
+                    elevations.push((s.sat, s.iode, el));
+                    el
+                }
+            };
+            let Some(el_u) = el_u else {
+                continue;
+            };
+            let tropo_u = if self.tropo_restore {
+                tropo_slant_m(user, el_u, doy)
+            } else {
+                0.0
+            };
+            corrections.push(UserCorrection {
+                sat: s.sat,
+                signal: s.signal,
+                code_m: weighted(&s.codes_m, &w).map(|v| v + tropo_u),
+                phase_m: weighted(&s.phases_m, &w).map(|v| v + tropo_u),
+                code_rate_m_s: weighted(&s.code_rates_m_s, &w),
+                phase_rate_m_s: weighted(&s.phase_rates_m_s, &w),
+                wavelength_m: s.wavelength_m,
+                elevation_rad: el_u,
+                tropo_m: tropo_u,
+                iode: s.iode,
+                slip: s.slip,
+                lock_s: s.lock_s,
+                level: s.level,
+                ambiguities: s.ambiguities.clone(),
+            });
+        }
+        UserCorrections {
+            time: self.time,
+            network: self.network.clone(),
+            weights,
+            corrections,
+        }
+    }
 }
 
 /// The systems present in a set of user corrections, in order.

@@ -5,6 +5,7 @@
 pub mod correction;
 pub mod driver;
 pub mod error;
+pub mod geometry;
 pub mod interp;
 pub mod lambda;
 pub mod leveling;

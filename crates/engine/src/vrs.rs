@@ -47,7 +47,8 @@
 //! satellite of a band is a
 //! phase bias of the virtual receiver: double differences do not see it.
 
-use crate::interp::{interpolate, InterpOptions, UserCorrection};
+use crate::geometry::EpochGeometry;
+use crate::interp::{interpolate, interpolate_with_geometry, InterpOptions, UserCorrection};
 use crate::snapshot::{LevelStatus, Snapshot};
 use crate::spp::group_delay_m;
 use crate::EngineError;
@@ -185,7 +186,41 @@ impl VrsGenerator {
             _ => None,
         };
         let previous = previous.as_ref().map(|p| p.corrections.as_slice());
-        Ok(self.synthesize_with(user.time, network, &user.corrections, previous, store))
+        Ok(self.synthesize_with(user.time, network, &user.corrections, previous, store, None))
+    }
+
+    /// As [`Self::epoch`], the per-epoch work shared between generators
+    /// from `shared` ([`EpochGeometry::new`] of this `snapshot` and
+    /// `store`): the same observations to numerical noise (well below
+    /// 0.1 mm), at a fraction of the cost per rover. Falls back to the
+    /// unshared computation where `shared` does not fit (another epoch,
+    /// other options, a satellite it lacks).
+    pub fn epoch_with(
+        &mut self,
+        snapshot: &Snapshot,
+        network: &str,
+        user_ecef_m: [f64; 3],
+        store: &EphemerisStore,
+        shared: &EpochGeometry,
+    ) -> Result<ObsEpoch, EngineError> {
+        let opts = &self.opts.interp;
+        let user = interpolate_with_geometry(snapshot, network, user_ecef_m, store, shared, opts)?;
+        let previous = match self.last_network.as_deref() {
+            Some(old) if old != network => {
+                interpolate_with_geometry(snapshot, old, user_ecef_m, store, shared, opts).ok()
+            }
+            _ => None,
+        };
+        let previous = previous.as_ref().map(|p| p.corrections.as_slice());
+        let shared = (shared.time() == user.time).then_some(shared);
+        Ok(self.synthesize_with(
+            user.time,
+            network,
+            &user.corrections,
+            previous,
+            store,
+            shared,
+        ))
     }
 
     /// Per band, the median of (new − previous) over the signals on the
@@ -299,11 +334,12 @@ impl VrsGenerator {
         corrections: &[UserCorrection],
         store: &EphemerisStore,
     ) -> ObsEpoch {
-        self.synthesize_with(time, network, corrections, None, store)
+        self.synthesize_with(time, network, corrections, None, store, None)
     }
 
     /// [`Self::synthesize`], with the previous network's corrections of the
-    /// same epoch at a change of network (module doc).
+    /// same epoch at a change of network (module doc), and the satellites'
+    /// states of the epoch from `shared` where it has them.
     fn synthesize_with(
         &mut self,
         time: GpsTime,
@@ -311,6 +347,7 @@ impl VrsGenerator {
         corrections: &[UserCorrection],
         previous: Option<&[UserCorrection]>,
         store: &EphemerisStore,
+        shared: Option<&EpochGeometry>,
     ) -> ObsEpoch {
         let changed = self.last_network.as_deref().is_some_and(|n| n != network);
         self.last_network = Some(network.to_string());
@@ -325,7 +362,13 @@ impl VrsGenerator {
             if c.level > self.opts.max_level {
                 continue;
             }
-            let Some(eph) = store.find_iode(c.sat, c.iode) else {
+            let sat_state = shared
+                .and_then(|g| g.sat(c.sat, c.iode))
+                .filter(|s| s.exact);
+            let Some(eph) = sat_state
+                .map(|s| &s.eph)
+                .or_else(|| store.find_iode(c.sat, c.iode))
+            else {
                 continue;
             };
             // One orbit evaluation per satellite, not per signal: range
@@ -337,13 +380,22 @@ impl VrsGenerator {
             let g = match cached {
                 Some(g) => g,
                 None => {
-                    let g = geometry(eph, self.pos_ecef_m, time).ok().map(|g| {
-                        (
-                            g.range_m - SPEED_OF_LIGHT_M_S * g.state.clock_bias_s,
-                            dot(g.los_unit, g.state.vel_ecef_m_s)
-                                - SPEED_OF_LIGHT_M_S * g.state.clock_drift,
-                        )
-                    });
+                    let g = match sat_state {
+                        Some(s) => s.look(self.pos_ecef_m).map(|l| {
+                            (
+                                l.range_m - SPEED_OF_LIGHT_M_S * l.clock_bias_s,
+                                dot(l.los_unit, l.vel_ecef_m_s)
+                                    - SPEED_OF_LIGHT_M_S * l.clock_drift,
+                            )
+                        }),
+                        None => geometry(eph, self.pos_ecef_m, time).ok().map(|g| {
+                            (
+                                g.range_m - SPEED_OF_LIGHT_M_S * g.state.clock_bias_s,
+                                dot(g.los_unit, g.state.vel_ecef_m_s)
+                                    - SPEED_OF_LIGHT_M_S * g.state.clock_drift,
+                            )
+                        }),
+                    };
                     geo.push((c.sat, c.iode, g));
                     g
                 }

@@ -115,16 +115,21 @@ impl BitWriter {
 
     /// Writes the low `n` ≤ 64 bits of `v`.
     pub fn u(&mut self, n: usize, v: u64) {
-        for k in (0..n).rev() {
-            let bit = ((v >> k) & 1) as u8;
-            if self.bits.is_multiple_of(8) {
+        // Up to a byte at a time: the next `take` bits of v (MSB first)
+        // fill the free low bits of the last byte.
+        let mut left = n;
+        while left > 0 {
+            let used = self.bits % 8;
+            if used == 0 {
                 self.data.push(0);
             }
-            if bit == 1 {
-                let last = self.data.len() - 1;
-                self.data[last] |= 1 << (7 - (self.bits % 8));
-            }
-            self.bits += 1;
+            let free = 8 - used;
+            let take = free.min(left);
+            let chunk = ((v >> (left - take)) & ((1u64 << take) - 1)) as u8;
+            let last = self.data.len() - 1;
+            self.data[last] |= chunk << (free - take);
+            self.bits += take;
+            left -= take;
         }
     }
 
