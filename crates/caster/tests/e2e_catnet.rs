@@ -456,7 +456,10 @@ async fn leveled_vrs_keeps_its_station_id_and_the_fix_through_a_pinned_network_c
     let run = run("master").await;
     let s = evaluate("master", &run);
     assert_switch_survived(&s);
-    assert!(s["fix_rate"].as_f64().unwrap_or(0.0) > 0.5, "{s}");
+    // The rover fixes with this stream at all (measured 0.50 after the
+    // network AR's stricter L1 validation, 0.64 before: the VRS serves only
+    // network-fixed signals, 4–5 satellites here).
+    assert!(s["fix_rate"].as_f64().unwrap_or(0.0) > 0.4, "{s}");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

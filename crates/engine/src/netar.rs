@@ -32,10 +32,17 @@
 //!    integer is searched by LAMBDA ([`crate::lambda::partial_fix`]) on the
 //!    narrow-lane floats, validated by ratio and bootstrapped success rate,
 //!    with partial fixing. Only pairs whose two ambiguity states are at
-//!    least `nl_min_epochs` old (30 min by default; counted again after a
-//!    release) and whose floats lie within `nl_max_frac_cycles` of the
-//!    integers chosen are fixed: formal sigmas do not see the slowly varying
-//!    troposphere and orbit errors of 100+ km baselines.
+//!    least `nl_min_epochs` old (20 min by default; counted again after a
+//!    release), whose float sigma is at most `nl_max_sigma_cycles`, whose
+//!    float has moved less than `nl_max_drift_cycles` over the last
+//!    `nl_stable_epochs` epochs and whose floats lie within
+//!    `nl_max_frac_cycles` of the integers chosen are fixed: formal sigmas
+//!    do not see the slowly varying troposphere, orbit and multipath errors
+//!    of 100+ km baselines. (CatNet 2010-03-18, EBRE–GARR, 131 km: G27
+//!    rising was fixed at 21° from a float 0.08 ± 0.12 cycles that was
+//!    still drifting by 0.01 cycles per epoch towards the next integer,
+//!    released 7 minutes later by the residual check and fixed one cycle
+//!    apart at 34°, with no slip at either station.)
 //! 3. Fix and hold: fixed pairs are fed back as tight pseudo-observations;
 //!    a held pair whose prefit residual stays above `hold_residual_m` for
 //!    `hold_release_epochs` epochs is released and its ambiguity restarted.
@@ -107,6 +114,19 @@ pub struct NetArOptions {
     /// candidates, and a LAMBDA solution that moves any float farther is
     /// refused, cycles.
     pub nl_max_frac_cycles: f64,
+    /// L1 search: pairs whose formal float L1 sigma exceeds this are not
+    /// candidates, cycles (a rising satellite's float carries the slowly
+    /// varying errors of its low-elevation epochs; its formal sigma does
+    /// not, so the ratio and success-rate tests alone pass too early).
+    pub nl_max_sigma_cycles: f64,
+    /// L1 search: the float L1 of a candidate must have stayed within
+    /// `nl_max_drift_cycles` (largest minus smallest) over its last
+    /// `nl_stable_epochs` epochs with the same reference and wide lane (a
+    /// float still drifting is biased by an error that is changing: it is
+    /// not fixed until it settles). 0 disables the test.
+    pub nl_stable_epochs: u32,
+    /// See `nl_stable_epochs`, cycles.
+    pub nl_max_drift_cycles: f64,
     /// LAMBDA ratio threshold.
     pub min_ratio: f64,
     /// LAMBDA bootstrapped success-rate threshold.
@@ -141,8 +161,11 @@ impl Default for NetArOptions {
             zwd_random_walk_m_sqrt_s: 1e-4,
             zwd_sigma_m: 0.1,
             ambiguity_sigma_m: 30.0,
-            nl_min_epochs: 60,
+            nl_min_epochs: 40,
             nl_max_frac_cycles: 0.2,
+            nl_max_sigma_cycles: 0.1,
+            nl_stable_epochs: 10,
+            nl_max_drift_cycles: 0.05,
             min_ratio: 3.0,
             min_success: 0.999,
             hold_sigma_m: 0.001,
@@ -487,6 +510,9 @@ struct Baseline {
     held: BTreeMap<Sat, i64>,
     /// Consecutive suspect epochs of held pairs.
     suspect: BTreeMap<Sat, u32>,
+    /// Recent float L1 values of pairs with a fixed wide lane (same
+    /// reference), oldest first.
+    l1_history: BTreeMap<Sat, std::collections::VecDeque<f64>>,
     reference: Option<Sat>,
 }
 
@@ -500,6 +526,7 @@ impl Baseline {
         self.wide_lane.remove(&sat);
         self.held.remove(&sat);
         self.suspect.remove(&sat);
+        self.l1_history.remove(&sat);
         if self.reference == Some(sat) {
             self.wide_lane.clear();
             self.held.clear();
@@ -531,6 +558,7 @@ impl Baseline {
         rebase_map(&mut self.wide_lane, old);
         rebase_map(&mut self.held, old);
         self.suspect.clear();
+        self.l1_history.clear();
         self.reference = new_ref;
     }
 
@@ -660,6 +688,34 @@ impl Baseline {
         // 6. L1 search on the pairs with a fixed wide lane, not yet held.
         let mut newly = BTreeSet::new();
         let rr = self.filter.index(r);
+        if let Some(rr) = rr {
+            let with_wl: Vec<Sat> = others
+                .iter()
+                .filter(|s| self.wide_lane.contains_key(*s) && self.filter.index(**s).is_some())
+                .copied()
+                .collect();
+            let (float, _) = self.nl_float(&with_wl, rr, lam_nl, beta);
+            let keep = o.nl_stable_epochs as usize + 1;
+            for (sat, f) in with_wl.iter().zip(float) {
+                let h = self.l1_history.entry(*sat).or_default();
+                h.push_back(f);
+                while h.len() > keep {
+                    h.pop_front();
+                }
+            }
+            self.l1_history.retain(|s, _| with_wl.contains(s));
+        }
+        let stable = |s: &Sat| {
+            o.nl_stable_epochs == 0
+                || self.l1_history.get(s).is_some_and(|h| {
+                    let (lo, hi) = h
+                        .iter()
+                        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+                            (a.min(*x), b.max(*x))
+                        });
+                    h.len() > o.nl_stable_epochs as usize && hi - lo <= o.nl_max_drift_cycles
+                })
+        };
         let ref_epochs = self.arcs[&r].filter_epochs;
         let mut cand: Vec<Sat> = others
             .iter()
@@ -671,16 +727,22 @@ impl Baseline {
                     && da.elevation_rad >= o.ar_mask_rad
                     && self.arcs[*s].filter_epochs >= o.nl_min_epochs
                     && ref_epochs >= o.nl_min_epochs
+                    && stable(s)
             })
             .copied()
             .collect();
         if let Some(rr) = rr {
             // Floats far from any integer are biased (troposphere, orbit,
             // multipath of a low satellite) whatever their formal sigma says.
-            let (float, _) = self.nl_float(&cand, rr, lam_nl, beta);
+            let (float, cov) = self.nl_float(&cand, rr, lam_nl, beta);
+            let m = cand.len();
             let keep: Vec<bool> = float
                 .iter()
-                .map(|f| (f - f.round()).abs() <= o.nl_max_frac_cycles)
+                .enumerate()
+                .map(|(k, f)| {
+                    (f - f.round()).abs() <= o.nl_max_frac_cycles
+                        && cov[k * m + k].max(0.0).sqrt() <= o.nl_max_sigma_cycles
+                })
                 .collect();
             let mut k = keep.iter();
             cand.retain(|_| k.next().copied().unwrap_or(false));
@@ -748,6 +810,7 @@ impl Baseline {
         self.wide_lane.remove(&sat);
         self.held.remove(&sat);
         self.suspect.remove(&sat);
+        self.l1_history.remove(&sat);
         if let Some(a) = self.arcs.get_mut(&sat) {
             a.filter_epochs = 0;
         }
@@ -948,6 +1011,7 @@ impl NetworkAr {
                     wide_lane: BTreeMap::new(),
                     held: BTreeMap::new(),
                     suspect: BTreeMap::new(),
+                    l1_history: BTreeMap::new(),
                     reference: None,
                 });
             }
@@ -1166,6 +1230,7 @@ mod tests {
             wide_lane: BTreeMap::from([(g(2), 3), (g(3), -1)]),
             held: BTreeMap::from([(g(2), 10)]),
             suspect: BTreeMap::new(),
+            l1_history: BTreeMap::new(),
             reference: Some(g(1)),
         };
         b.rebase(Some(g(2)));

@@ -394,7 +394,7 @@ fn check(seed: u64, t: &Tally) {
     let refix = t
         .slipped_sat_refixed_epoch
         .expect("the slipped pair is fixed again");
-    // The L1 search waits `nl_min_epochs` (60) of a new arc.
+    // The L1 search waits `nl_min_epochs` (40) of a new arc and a settled float.
     assert!(refix <= SLIP_EPOCH + 90, "re-fixed only at epoch {refix}");
     assert!(
         t.jump_stale_epochs <= 3,

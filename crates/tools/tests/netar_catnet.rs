@@ -340,8 +340,8 @@ fn catnet_network_integers_are_consistent_and_close_triangles() {
     assert_eq!(s.closure_errors, 0, "triangle closures not zero");
     assert_eq!(s.disagree, 0, "N1 and N2 disagree on GARR-MATA");
     assert!(s.closures > 1000, "only {} triangle closures", s.closures);
-    // Floors measured on this window (WL 0.938, L1 0.89–0.90; residual rms
-    // 0.014 m, p99 0.04 m), with a margin. Half a narrow-lane cycle is
+    // Floors measured on this window (WL 0.938, L1 0.859; residual rms
+    // 0.015 m, p99 0.04 m), with a margin. Half a narrow-lane cycle is
     // 0.054 m: a residual rms well below it is what right integers give.
     assert!(s.wl_rate >= 0.90, "wide-lane fix rate {}", s.wl_rate);
     assert!(s.l1_rate >= 0.85, "L1 fix rate {}", s.l1_rate);
@@ -362,21 +362,18 @@ fn catnet_network_integers_are_consistent_and_close_triangles() {
     );
 }
 
-/// The whole day. Known defect, measured: on EBRE→GARR (131 km) one rising
-/// satellite (G27, first fixed near 17:25 GPST at ~21°) is fixed, released by
-/// the residual check and later fixed one L1 cycle apart on the same arcs:
-/// 4 double differences (all with G27) take two values. Triangle closures
-/// and the N1/N2 agreement hold all day. The bound pins that state so that a
-/// regression shows; the goal is zero.
+/// The whole day: no double difference takes two values on the same
+/// carrier arcs, triangle closures and the N1/N2 agreement hold all day.
+/// (Before the sigma bound and the stability test of the L1 search, the
+/// rising G27 on EBRE→GARR, 131 km, was fixed at 21° near 17:25 GPST from a
+/// float still drifting towards the next integer, released by the residual
+/// check 7 minutes later and fixed one L1 cycle apart at 34° with no slip
+/// at either station: 4 flips, all with G27.)
 #[test]
-fn catnet_full_day_closures_hold_and_flips_stay_rare() {
+fn catnet_full_day_closures_hold_and_no_flips() {
     let s = run_window(0.0, 24.0);
     assert!(s.epochs >= 2870, "epochs processed: {}", s.epochs);
-    assert!(
-        s.flips <= 4,
-        "{} double differences flipped without a slip",
-        s.flips
-    );
+    assert_eq!(s.flips, 0, "double differences flipped without a slip");
     assert_eq!(s.closure_errors, 0, "triangle closures not zero");
     assert_eq!(s.disagree, 0, "N1 and N2 disagree on GARR-MATA");
     assert!(s.closures > 10_000, "only {} triangle closures", s.closures);
