@@ -20,12 +20,11 @@
 //! Mount Stromlo STR17 recording under `CNRTK_DATA`), `--json` (one JSON
 //! line only).
 
-use std::io::{BufRead, BufReader, Write};
+use std::io::{BufRead, BufReader, Read, Write};
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
@@ -41,6 +40,17 @@ struct Args {
     cnrtkd: PathBuf,
     file: PathBuf,
     json: bool,
+    reader: Reader,
+    poll_gap: Duration,
+}
+
+/// How the load generator reads its rovers' sockets.
+#[derive(Clone, Copy, PartialEq)]
+enum Reader {
+    /// One thread, one epoll set of every rover (mio), no async runtime.
+    Poll,
+    /// One tokio task per rover on a one-worker runtime (the older reader).
+    Tokio,
 }
 
 fn parse_args() -> Result<Args> {
@@ -60,6 +70,8 @@ fn parse_args() -> Result<Args> {
         cnrtkd: default_bin,
         file: data.join("rtcm3/swiftnav_stromlo_2018-07-14/week-rollover-STR17.rtcm3"),
         json: false,
+        reader: Reader::Poll,
+        poll_gap: Duration::from_millis(1),
     };
     let mut it = std::env::args().skip(1);
     while let Some(arg) = it.next() {
@@ -71,8 +83,16 @@ fn parse_args() -> Result<Args> {
             "--cnrtkd" => a.cnrtkd = PathBuf::from(val()?),
             "--file" => a.file = PathBuf::from(val()?),
             "--json" => a.json = true,
+            "--reader" => {
+                a.reader = match val()?.as_str() {
+                    "poll" => Reader::Poll,
+                    "tokio" => Reader::Tokio,
+                    other => bail!("--reader poll|tokio, not {other:?}"),
+                }
+            }
+            "--poll-gap-ms" => a.poll_gap = Duration::from_secs_f64(val()?.parse::<f64>()? / 1e3),
             "-h" | "--help" => {
-                println!("usage: load [--rovers N] [--epochs N] [--rate HZ] [--cnrtkd PATH] [--file RTCM3] [--json]");
+                println!("usage: load [--rovers N] [--epochs N] [--rate HZ] [--cnrtkd PATH] [--file RTCM3] [--reader poll|tokio] [--poll-gap-ms MS] [--json]");
                 std::process::exit(0);
             }
             other => bail!("unknown argument {other:?}"),
@@ -262,45 +282,46 @@ mounts = ["LOAD"]
     );
     let rss_before = proc_rss_kib(pid)?;
 
-    // Rovers.
-    let send_times: Arc<Mutex<Vec<Option<Instant>>>> =
-        Arc::new(Mutex::new(vec![None; epochs.len()]));
-    let complete = Arc::new(AtomicUsize::new(0));
-    let mut tasks = Vec::with_capacity(args.rovers);
+    // Rovers, connected one after the other (the caster writes to them in
+    // this order).
+    let mut streams = Vec::with_capacity(args.rovers);
     let t_connect = Instant::now();
     for i in 0..args.rovers {
-        let mut s = connect_rover(ntrip, false)
-            .await
-            .with_context(|| format!("rover {i}"))?;
-        let (ends, times, complete) = (ends.clone(), send_times.clone(), complete.clone());
-        tasks.push(tokio::spawn(async move {
-            let mut delays_us = Vec::with_capacity(ends.len());
-            let mut got = 0usize;
-            let mut next = 0usize;
-            let mut buf = vec![0u8; 8192];
-            while next < ends.len() {
-                let n = match tokio::time::timeout(Duration::from_secs(30), s.read(&mut buf)).await
-                {
-                    Ok(Ok(n)) if n > 0 => n,
-                    _ => break,
-                };
-                got += n;
-                let now = Instant::now();
-                while next < ends.len() && got >= ends[next] {
-                    if let Some(t) = times.lock().ok().and_then(|t| t[next]) {
-                        delays_us.push(now.duration_since(t).as_micros() as u64);
-                    }
-                    next += 1;
-                }
-            }
-            if next == ends.len() {
-                complete.fetch_add(1, Ordering::Relaxed);
-            }
-            delays_us
-        }));
+        streams.push(
+            connect_rover(ntrip, false)
+                .await
+                .with_context(|| format!("rover {i}"))?,
+        );
     }
     let connect_s = t_connect.elapsed().as_secs_f64();
     let _stalled = connect_rover(ntrip, true).await?;
+    let reader = match args.reader {
+        Reader::Poll => {
+            let std_streams = streams
+                .into_iter()
+                .map(|s| s.into_std())
+                .collect::<std::io::Result<Vec<_>>>()?;
+            let (ends, gap) = (ends.clone(), args.poll_gap);
+            let t = std::thread::spawn(move || poll_reader(std_streams, &ends, gap));
+            tokio::task::spawn_blocking(move || {
+                t.join()
+                    .map_err(|_| anyhow!("the reader thread panicked"))?
+            })
+        }
+        Reader::Tokio => {
+            let tasks: Vec<_> = streams
+                .into_iter()
+                .map(|s| tokio::spawn(tokio_rover(s, ends.clone())))
+                .collect();
+            tokio::spawn(async move {
+                let mut all = Vec::with_capacity(tasks.len());
+                for t in tasks {
+                    all.push(t.await?);
+                }
+                Ok(all)
+            })
+        }
+    };
     // Let the caster settle, then measure memory with every rover in.
     tokio::time::sleep(Duration::from_millis(500)).await;
     let rss_rovers = proc_rss_kib(pid)?;
@@ -315,24 +336,23 @@ mounts = ["LOAD"]
     if &ok != b"ICY 200 OK\r\n" {
         bail!("upload refused: {:?}", String::from_utf8_lossy(&ok));
     }
+    let me = std::process::id();
     let cpu0 = proc_cpu_s(pid)?;
+    let gen_cpu0 = proc_cpu_s(me)?;
     let t0 = Instant::now();
     let period = Duration::from_secs_f64(1.0 / args.rate_hz);
     let mut tick = tokio::time::interval(period);
-    for (i, e) in epochs.iter().enumerate() {
+    let mut send_times = Vec::with_capacity(epochs.len());
+    for e in &epochs {
         tick.tick().await;
-        if let Ok(mut t) = send_times.lock() {
-            t[i] = Some(Instant::now());
-        }
+        send_times.push(Instant::now());
         src.write_all(e).await?;
     }
     // Wait for the last epoch to arrive everywhere.
-    let mut all = Vec::new();
-    for t in tasks {
-        all.extend(t.await?);
-    }
+    let receipts = reader.await??;
     let stream_s = t0.elapsed().as_secs_f64();
     let cpu1 = proc_cpu_s(pid)?;
+    let gen_cpu1 = proc_cpu_s(me)?;
     let rss_end = proc_rss_kib(pid)?;
     let metrics = http_get(admin, "/metrics").await?;
     let lag_drops = metric(&metrics, "cnrtk_rover_lag_disconnects_total");
@@ -344,17 +364,46 @@ mounts = ["LOAD"]
     let exit = child.wait()?;
     let _ = std::fs::remove_dir_all(&dir);
 
+    // Delays from the source's write to the read of each epoch's last byte.
+    let delay_us = |r: &Option<Instant>, e: usize| {
+        r.map(|t| t.saturating_duration_since(send_times[e]).as_micros() as u64)
+    };
+    let complete = receipts
+        .iter()
+        .filter(|r| r.iter().all(Option::is_some))
+        .count();
+    let mut all: Vec<u64> = receipts
+        .iter()
+        .flat_map(|r| r.iter().enumerate().filter_map(|(e, t)| delay_us(t, e)))
+        .collect();
     all.sort_unstable();
+    // The median delay of each tenth of the rovers in connection order.
+    let tenths: Vec<f64> = receipts
+        .chunks(args.rovers.div_ceil(10).max(1))
+        .map(|c| {
+            let mut d: Vec<u64> = c
+                .iter()
+                .flat_map(|r| r.iter().enumerate().filter_map(|(e, t)| delay_us(t, e)))
+                .collect();
+            d.sort_unstable();
+            percentile(&d, 0.5)
+        })
+        .collect();
     let rover_epochs = (args.rovers * epochs.len()) as f64;
     let cpu_us_per_rover_epoch = (cpu1 - cpu0) * 1e6 / rover_epochs;
+    let gen_cpu_us_per_rover_epoch = (gen_cpu1 - gen_cpu0) * 1e6 / rover_epochs;
     let kib_per_rover = (rss_rovers - rss_before) / args.rovers as f64;
     let result = serde_json::json!({
         "rovers": args.rovers,
         "epochs": epochs.len(),
         "bytes_per_epoch": total_bytes as f64 / epochs.len() as f64,
-        "rovers_complete": complete.load(Ordering::Relaxed),
+        "reader": match args.reader { Reader::Poll => "poll", Reader::Tokio => "tokio" },
+        "poll_gap_ms": args.poll_gap.as_secs_f64() * 1e3,
+        "rovers_complete": complete,
         "cpu_us_per_rover_epoch": cpu_us_per_rover_epoch,
         "cpu_s": cpu1 - cpu0,
+        "generator_cpu_us_per_rover_epoch": gen_cpu_us_per_rover_epoch,
+        "generator_cpu_s": gen_cpu1 - gen_cpu0,
         "stream_s": stream_s,
         "rss_kib_before": rss_before,
         "rss_kib_with_rovers": rss_rovers,
@@ -363,6 +412,7 @@ mounts = ["LOAD"]
         "delay_ms_p50": percentile(&all, 0.50),
         "delay_ms_p99": percentile(&all, 0.99),
         "delay_ms_max": percentile(&all, 1.0),
+        "delay_ms_p50_by_tenth": tenths,
         "stalled_rover_dropped": lag_drops >= 1.0,
         "epochs_dropped": epoch_drops,
         "connect_s": connect_s,
@@ -378,16 +428,16 @@ mounts = ["LOAD"]
             args.rate_hz,
             total_bytes as f64 / epochs.len() as f64
         )?;
-        writeln!(
-            out,
-            "rovers complete        {}/{}",
-            complete.load(Ordering::Relaxed),
-            args.rovers
-        )?;
+        writeln!(out, "rovers complete        {complete}/{}", args.rovers)?;
         writeln!(
             out,
             "CPU per rover-epoch    {cpu_us_per_rover_epoch:.2} µs ({:.2} s over {stream_s:.1} s)",
             cpu1 - cpu0
+        )?;
+        writeln!(
+            out,
+            "generator CPU          {gen_cpu_us_per_rover_epoch:.2} µs per rover-epoch ({:.2} s)",
+            gen_cpu1 - gen_cpu0
         )?;
         writeln!(out, "memory per rover       {kib_per_rover:.2} KiB (RSS {rss_before:.0} → {rss_rovers:.0} KiB)")?;
         writeln!(
@@ -397,8 +447,118 @@ mounts = ["LOAD"]
             percentile(&all, 0.99),
             percentile(&all, 1.0)
         )?;
+        let t: Vec<String> = tenths.iter().map(|d| format!("{d:.1}")).collect();
+        writeln!(out, "p50 by tenth of rovers {} ms", t.join(" "))?;
         writeln!(out, "stalled rover dropped  {}", lag_drops >= 1.0)?;
     }
     println!("{result}");
     Ok(())
+}
+
+/// For each rover, when the last byte of each epoch was read (`None`:
+/// never).
+type Receipts = Vec<Vec<Option<Instant>>>;
+
+/// Reads every rover's socket on this one thread from one epoll set (mio),
+/// until each rover has every epoch, closed, or all were silent for 30 s.
+/// After a wake-up that found data the thread sleeps `gap` before it polls
+/// again, so that a burst of thousands of writes costs it tens of wake-ups
+/// rather than one each (on loopback the writer pays for waking the
+/// reader). A receipt time is taken when the read that completes an epoch
+/// returns: late by up to the gap and the loop's own time, never early.
+fn poll_reader(
+    streams: Vec<std::net::TcpStream>,
+    ends: &[usize],
+    gap: Duration,
+) -> Result<Receipts> {
+    use mio::{Events, Interest, Poll, Token};
+    let mut poll = Poll::new()?;
+    let mut socks = Vec::with_capacity(streams.len());
+    for (i, s) in streams.into_iter().enumerate() {
+        s.set_nonblocking(true)?;
+        let mut m = mio::net::TcpStream::from_std(s);
+        poll.registry()
+            .register(&mut m, Token(i), Interest::READABLE)?;
+        socks.push(m);
+    }
+    let n = socks.len();
+    let mut got = vec![0usize; n];
+    let mut next = vec![0usize; n];
+    let mut done = vec![false; n];
+    let mut open = n;
+    let mut receipts: Receipts = vec![vec![None; ends.len()]; n];
+    let mut events = Events::with_capacity(n.max(64));
+    let mut buf = vec![0u8; 16384];
+    while open > 0 {
+        poll.poll(&mut events, Some(Duration::from_secs(30)))?;
+        if events.is_empty() {
+            break;
+        }
+        for ev in events.iter() {
+            let i = ev.token().0;
+            if done[i] {
+                continue;
+            }
+            loop {
+                match socks[i].read(&mut buf) {
+                    Ok(0) => {
+                        done[i] = true;
+                        open -= 1;
+                        break;
+                    }
+                    Ok(k) => {
+                        let now = Instant::now();
+                        got[i] += k;
+                        while next[i] < ends.len() && got[i] >= ends[next[i]] {
+                            receipts[i][next[i]] = Some(now);
+                            next[i] += 1;
+                        }
+                        if next[i] == ends.len() {
+                            done[i] = true;
+                            open -= 1;
+                            break;
+                        }
+                        // A short read drained the socket; new data raises
+                        // a new edge.
+                        if k < buf.len() {
+                            break;
+                        }
+                    }
+                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
+                    Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                    Err(_) => {
+                        done[i] = true;
+                        open -= 1;
+                        break;
+                    }
+                }
+            }
+        }
+        if !gap.is_zero() {
+            std::thread::sleep(gap);
+        }
+    }
+    Ok(receipts)
+}
+
+/// One rover as a tokio task (`--reader tokio`): reads until it has every
+/// epoch, closed, or was silent for 30 s.
+async fn tokio_rover(mut s: TcpStream, ends: Arc<Vec<usize>>) -> Vec<Option<Instant>> {
+    let mut receipts = vec![None; ends.len()];
+    let mut got = 0usize;
+    let mut next = 0usize;
+    let mut buf = vec![0u8; 8192];
+    while next < ends.len() {
+        let n = match tokio::time::timeout(Duration::from_secs(30), s.read(&mut buf)).await {
+            Ok(Ok(n)) if n > 0 => n,
+            _ => break,
+        };
+        let now = Instant::now();
+        got += n;
+        while next < ends.len() && got >= ends[next] {
+            receipts[next] = Some(now);
+            next += 1;
+        }
+    }
+    receipts
 }
