@@ -7,24 +7,17 @@
 use cnrtk_gnss::constants::SPEED_OF_LIGHT_M_S;
 use cnrtk_gnss::coord::{geodetic_to_ecef, norm, sub};
 use cnrtk_gnss::travel::geometry;
-use cnrtk_gnss::{GpsTime, ObsEpoch, Sat, SignalCode};
+use cnrtk_gnss::{GpsTime, Sat, SignalCode};
 use cnrtk_tools::rinex::nav::read_nav;
 use cnrtk_tools::rinex::obs::read_obs;
 use cnrtk_tools::sim::layout::{korea70, metro2, Layout};
 use cnrtk_tools::sim::{simulate, SimOptions, SimSummary};
-use serde_json::Value;
-use std::collections::{BTreeMap, BTreeSet};
-use std::path::{Path, PathBuf};
+use std::collections::BTreeMap;
+use std::path::Path;
 use std::process::{Command, Stdio};
 
-/// (GPS seconds, satellite, signal) → (pseudorange m, phase cycles).
-type ObsMap = BTreeMap<(i64, Sat, SignalCode), (f64, f64)>;
-
-fn temp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("cnrtk-sim-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
-}
+mod sim_support;
+use sim_support::*;
 
 fn run_sim(
     layout: Layout,
@@ -40,51 +33,6 @@ fn run_sim(
     o.gap_rate_per_h = gaps;
     o.scenario_out = Some(dir.join("scenario.toml"));
     simulate(&o).expect("simulation runs")
-}
-
-/// Rows of a CSV file as column-name → value maps.
-fn read_csv(path: &Path) -> Vec<BTreeMap<String, String>> {
-    let text = std::fs::read_to_string(path).expect("csv");
-    let mut lines = text.lines();
-    let head: Vec<String> = lines
-        .next()
-        .expect("header")
-        .split(',')
-        .map(String::from)
-        .collect();
-    lines
-        .map(|l| {
-            head.iter()
-                .cloned()
-                .zip(l.split(',').map(String::from))
-                .collect()
-        })
-        .collect()
-}
-
-fn f(row: &BTreeMap<String, String>, k: &str) -> f64 {
-    row[k]
-        .parse()
-        .unwrap_or_else(|_| panic!("{k} = {:?}", row[k]))
-}
-
-fn obs_index(epochs: &[ObsEpoch]) -> BTreeMap<(i64, Sat, SignalCode), (f64, f64, bool)> {
-    let mut m = BTreeMap::new();
-    for e in epochs {
-        let key_t = (e.time.week() as f64 * 604_800.0 + e.time.tow_s()).round() as i64;
-        for s in &e.sats {
-            for o in &s.signals {
-                if let (Some(p), Some(l)) = (o.pseudorange_m, o.phase_cycles) {
-                    m.insert((key_t, s.sat, o.code), (p, l, o.loss_of_lock));
-                }
-            }
-        }
-    }
-    m
-}
-
-fn secs(week: f64, tow: f64) -> i64 {
-    (week * 604_800.0 + tow).round() as i64
 }
 
 #[test]
@@ -151,7 +99,11 @@ fn korea70_has_70_triangles_of_50_to_70_km_and_at_most_six_per_station() {
 
 #[test]
 fn same_seed_gives_identical_files_and_another_seed_different_ones() {
-    let (d1, d2, d3) = (temp_dir("seed-a"), temp_dir("seed-b"), temp_dir("seed-c"));
+    let (d1, d2, d3) = (
+        temp_dir("sim", "seed-a"),
+        temp_dir("sim", "seed-b"),
+        temp_dir("sim", "seed-c"),
+    );
     run_sim(metro2(), 7, &d1, 60.0, 30.0, 30.0);
     run_sim(metro2(), 7, &d2, 60.0, 30.0, 30.0);
     run_sim(metro2(), 8, &d3, 60.0, 30.0, 30.0);
@@ -192,7 +144,7 @@ fn same_seed_gives_identical_files_and_another_seed_different_ones() {
 
 #[test]
 fn truth_components_rebuild_every_rinex_code_and_phase() {
-    let dir = temp_dir("truth");
+    let dir = temp_dir("sim", "truth");
     let summary = run_sim(metro2(), 11, &dir, 300.0, 30.0, 30.0);
     assert!(summary.slips > 0 && summary.gap_epochs > 0, "{summary:?}");
     let nav = read_nav(&dir.join("brdc0770.10n.gz")).expect("nav copy");
@@ -207,7 +159,7 @@ fn truth_components_rebuild_every_rinex_code_and_phase() {
     for id in ["A", "B", "C", "D", "U1", "V1"] {
         rinex.insert(
             id.to_string(),
-            obs_index(
+            obs_index_lli(
                 &read_obs(&dir.join(format!("{id}.obs")))
                     .expect("rinex")
                     .epochs,
@@ -218,7 +170,7 @@ fn truth_components_rebuild_every_rinex_code_and_phase() {
         .iter()
         .map(|r| {
             (
-                secs(f(r, "gps_week"), f(r, "tow_s")),
+                secs(GpsTime::new(f(r, "gps_week") as i32, f(r, "tow_s"))),
                 [f(r, "x_m"), f(r, "y_m"), f(r, "z_m")],
             )
         })
@@ -228,7 +180,7 @@ fn truth_components_rebuild_every_rinex_code_and_phase() {
     let mut slips_seen = 0;
     for r in &truth {
         let id = &r["receiver"];
-        let t_s = secs(f(r, "gps_week"), f(r, "tow_s"));
+        let t_s = secs(GpsTime::new(f(r, "gps_week") as i32, f(r, "tow_s")));
         let sat: Sat = r["sat"].parse().expect("sat");
         let code: SignalCode = r["signal"].parse().expect("signal");
         let lambda = f(r, "wavelength_m");
@@ -291,74 +243,9 @@ fn truth_components_rebuild_every_rinex_code_and_phase() {
     let _ = std::fs::remove_dir_all(dir);
 }
 
-/// (time, sat, signal) → (pseudorange, phase) of `cnrtk dump` MSM objects.
-fn dump_obs(path: &Path) -> (ObsMap, BTreeSet<u64>) {
-    let out = Command::new(env!("CARGO_BIN_EXE_cnrtk"))
-        .args(["dump", "--date", "2010-03-18"])
-        .arg(path)
-        .output()
-        .expect("cnrtk dump runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let mut m = BTreeMap::new();
-    let mut types = BTreeSet::new();
-    for line in String::from_utf8_lossy(&out.stdout).lines() {
-        let v: Value = serde_json::from_str(line).expect("json line");
-        let ty = v["type"].as_u64().expect("type");
-        types.insert(ty);
-        if ty != 1077 {
-            continue;
-        }
-        let t = secs(
-            v["gps_week"].as_f64().expect("week"),
-            v["tow_s"].as_f64().expect("tow"),
-        );
-        for o in v["obs"].as_array().expect("obs") {
-            let sat: Sat = o["sat"].as_str().expect("sat").parse().expect("sat");
-            let code: SignalCode = o["signal"]
-                .as_str()
-                .expect("signal")
-                .parse()
-                .expect("signal");
-            m.insert(
-                (t, sat, code),
-                (
-                    o["pseudorange_m"].as_f64().expect("P"),
-                    o["phase_cycles"].as_f64().expect("L"),
-                ),
-            );
-        }
-    }
-    (m, types)
-}
-
-fn compare(
-    what: &str,
-    ours: &BTreeMap<(i64, Sat, SignalCode), (f64, f64, bool)>,
-    theirs: &BTreeMap<(i64, Sat, SignalCode), (f64, f64)>,
-) {
-    assert_eq!(ours.len(), theirs.len(), "{what}: observation count");
-    let (mut dp, mut dl) = (0.0f64, 0.0f64);
-    for (k, (p, l, _)) in ours {
-        let (tp, tl) = theirs
-            .get(k)
-            .unwrap_or_else(|| panic!("{what}: {k:?} missing"));
-        dp = dp.max((p - tp).abs());
-        dl = dl.max((l - tl).abs());
-    }
-    // RINEX 1 mm / 0.001 cycle, MSM7 0.56 mm code and 0.14 mm phase.
-    assert!(
-        dp < 2e-3 && dl < 2e-3,
-        "{what}: code within {dp} m, phase within {dl} cycles"
-    );
-}
-
 #[test]
 fn rtcm_output_decodes_with_cnrtk_dump_to_the_rinex_observations() {
-    let dir = temp_dir("dump");
+    let dir = temp_dir("sim", "dump");
     run_sim(metro2(), 5, &dir, 120.0, 30.0, 30.0);
     for id in ["A", "D", "U1"] {
         let ours = obs_index(
@@ -366,7 +253,7 @@ fn rtcm_output_decodes_with_cnrtk_dump_to_the_rinex_observations() {
                 .expect("rinex")
                 .epochs,
         );
-        let (theirs, types) = dump_obs(&dir.join(format!("{id}.rtcm3")));
+        let (theirs, types) = dump_obs(&dir.join(format!("{id}.rtcm3")), "2010-03-18", &[1077]);
         assert!(
             types.contains(&1006) && types.contains(&1019) && types.contains(&1077),
             "{types:?}"
@@ -378,7 +265,7 @@ fn rtcm_output_decodes_with_cnrtk_dump_to_the_rinex_observations() {
 
 #[test]
 fn convbin_turns_the_rtcm_output_into_the_same_observations() {
-    let dir = temp_dir("convbin");
+    let dir = temp_dir("sim", "convbin");
     run_sim(metro2(), 5, &dir, 120.0, 30.0, 30.0);
     for id in ["B", "C"] {
         let conv = dir.join(format!("{id}_convbin.obs"));
@@ -400,10 +287,7 @@ fn convbin_turns_the_rtcm_output_into_the_same_observations() {
             .status()
             .expect("RTKLIB convbin must be installed (apt install rtklib)");
         assert!(status.success());
-        let theirs: BTreeMap<_, _> = obs_index(&read_obs(&conv).expect("convbin RINEX").epochs)
-            .into_iter()
-            .map(|(k, (p, l, _))| (k, (p, l)))
-            .collect();
+        let theirs = obs_index(&read_obs(&conv).expect("convbin RINEX").epochs);
         let ours = obs_index(
             &read_obs(&dir.join(format!("{id}.obs")))
                 .expect("rinex")
@@ -416,7 +300,7 @@ fn convbin_turns_the_rtcm_output_into_the_same_observations() {
 
 #[test]
 fn vehicle_track_and_gga_follow_the_configured_line_at_road_speed() {
-    let dir = temp_dir("vehicle");
+    let dir = temp_dir("sim", "vehicle");
     run_sim(metro2(), 2, &dir, 100.0, 0.0, 0.0);
     let v = metro2().vehicles[0].clone();
     let track = read_csv(&dir.join("V1_track.csv"));
@@ -460,7 +344,7 @@ fn vehicle_track_and_gga_follow_the_configured_line_at_road_speed() {
 
 #[test]
 fn scenario_file_is_read_by_the_scenario_parser() {
-    let dir = temp_dir("scenario");
+    let dir = temp_dir("sim", "scenario");
     run_sim(metro2(), 1, &dir, 30.0, 0.0, 0.0);
     let sc = cnrtk_tools::scenario::load(&dir.join("scenario.toml")).expect("scenario loads");
     assert_eq!(sc.networks.len(), 2);

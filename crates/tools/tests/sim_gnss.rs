@@ -14,7 +14,7 @@ use cnrtk_gnss::constants::SPEED_OF_LIGHT_M_S;
 use cnrtk_gnss::ephemeris::Ephemeris;
 use cnrtk_gnss::signal::carrier_hz;
 use cnrtk_gnss::travel::geometry;
-use cnrtk_gnss::{GpsTime, ObsEpoch, Sat, SignalCode, System};
+use cnrtk_gnss::{GpsTime, Sat, SignalCode, System};
 use cnrtk_proto::frame::FrameScanner;
 use cnrtk_proto::msm::{decode_msm_header, msm_type};
 use cnrtk_tools::rinex::nav::read_nav;
@@ -23,23 +23,16 @@ use cnrtk_tools::sim::layout::metro2;
 use cnrtk_tools::sim::{
     choose_systems, simulate, SimError, SimOptions, SimSummary, MULTI_GNSS_NAV, MULTI_GNSS_START,
 };
-use serde_json::Value;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::OnceLock;
 
-/// (GPS seconds, satellite, signal) → (pseudorange m, phase cycles).
-type ObsMap = BTreeMap<(i64, Sat, SignalCode), (f64, f64)>;
+mod sim_support;
+use sim_support::*;
 
 const START: &str = "2021-06-10T02:29:00";
 const DURATION_S: f64 = 120.0;
-
-fn temp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("cnrtk-simgnss-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
-}
 
 fn options(seed: u64, dir: &Path, duration_s: f64) -> SimOptions {
     let mut o = SimOptions::new(metro2(), seed, dir.to_path_buf());
@@ -64,49 +57,6 @@ fn shared_run() -> &'static (PathBuf, SimSummary) {
     })
 }
 
-fn secs(t: GpsTime) -> i64 {
-    (f64::from(t.week()) * 604_800.0 + t.tow_s()).round() as i64
-}
-
-fn read_csv(path: &Path) -> Vec<BTreeMap<String, String>> {
-    let text = std::fs::read_to_string(path).expect("csv");
-    let mut lines = text.lines();
-    let head: Vec<String> = lines
-        .next()
-        .expect("header")
-        .split(',')
-        .map(String::from)
-        .collect();
-    lines
-        .map(|l| {
-            head.iter()
-                .cloned()
-                .zip(l.split(',').map(String::from))
-                .collect()
-        })
-        .collect()
-}
-
-fn f(row: &BTreeMap<String, String>, k: &str) -> f64 {
-    row[k]
-        .parse()
-        .unwrap_or_else(|_| panic!("{k} = {:?}", row[k]))
-}
-
-fn obs_index(epochs: &[ObsEpoch]) -> ObsMap {
-    let mut m = BTreeMap::new();
-    for e in epochs {
-        for s in &e.sats {
-            for o in &s.signals {
-                if let (Some(p), Some(l)) = (o.pseudorange_m, o.phase_cycles) {
-                    m.insert((secs(e.time), s.sat, o.code), (p, l));
-                }
-            }
-        }
-    }
-    m
-}
-
 fn rinex_of(dir: &Path, id: &str) -> ObsMap {
     obs_index(
         &read_obs(&dir.join(format!("{id}.obs")))
@@ -123,65 +73,9 @@ fn systems_in(m: &ObsMap) -> BTreeMap<System, BTreeSet<Sat>> {
     out
 }
 
-/// Same keys, and code/phase within RINEX + MSM7 resolution.
-fn compare(what: &str, ours: &ObsMap, theirs: &ObsMap) {
-    assert_eq!(ours.len(), theirs.len(), "{what}: observation count");
-    let (mut dp, mut dl) = (0.0f64, 0.0f64);
-    for (k, (p, l)) in ours {
-        let (tp, tl) = theirs
-            .get(k)
-            .unwrap_or_else(|| panic!("{what}: {k:?} missing"));
-        dp = dp.max((p - tp).abs());
-        dl = dl.max((l - tl).abs());
-    }
-    // RINEX 1 mm / 0.001 cycle, MSM7 0.56 mm code and 0.14 mm phase.
-    assert!(
-        dp < 2e-3 && dl < 2e-3,
-        "{what}: code within {dp} m, phase within {dl} cycles"
-    );
-}
-
-fn dump_obs(path: &Path) -> (ObsMap, BTreeSet<u64>) {
-    let out = Command::new(env!("CARGO_BIN_EXE_cnrtk"))
-        .args(["dump", "--date", "2021-06-10"])
-        .arg(path)
-        .output()
-        .expect("cnrtk dump runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let mut m = BTreeMap::new();
-    let mut types = BTreeSet::new();
-    for line in String::from_utf8_lossy(&out.stdout).lines() {
-        let v: Value = serde_json::from_str(line).expect("json line");
-        let ty = v["type"].as_u64().expect("type");
-        types.insert(ty);
-        if ![1077, 1097, 1127].contains(&ty) {
-            continue;
-        }
-        let t = GpsTime::new(
-            v["gps_week"].as_i64().expect("week") as i32,
-            v["tow_s"].as_f64().expect("tow"),
-        );
-        for o in v["obs"].as_array().expect("obs") {
-            let sat: Sat = o["sat"].as_str().expect("sat").parse().expect("sat");
-            let code: SignalCode = o["signal"]
-                .as_str()
-                .expect("signal")
-                .parse()
-                .expect("signal");
-            m.insert(
-                (secs(t), sat, code),
-                (
-                    o["pseudorange_m"].as_f64().expect("P"),
-                    o["phase_cycles"].as_f64().expect("L"),
-                ),
-            );
-        }
-    }
-    (m, types)
+/// `cnrtk dump` of a multi-GNSS file: the MSM7 of all three systems.
+fn dump_obs_gnss(path: &Path) -> (ObsMap, BTreeSet<u64>) {
+    dump_obs(path, "2021-06-10", &[1077, 1097, 1127])
 }
 
 fn convbin(dir: &Path, id: &str) -> (PathBuf, PathBuf) {
@@ -254,7 +148,7 @@ fn broadcast_in_force(path: &Path) -> (BTreeMap<(i64, Sat), Ephemeris>, BTreeSet
 
 #[test]
 fn default_systems_are_those_with_ephemerides_and_catnet_stays_gps_only() {
-    let dir = temp_dir("systems");
+    let dir = temp_dir("simgnss", "systems");
     let catnet = SimOptions::new(metro2(), 1, dir.clone());
     let store = read_nav(&catnet.nav_path).expect("catnet nav").store();
     assert_eq!(
@@ -309,7 +203,7 @@ fn multi_gnss_rtcm_decodes_with_cnrtk_dump_to_the_rinex_observations() {
                 && sys.get(&System::Gps).map_or(0, BTreeSet::len) >= 6,
             "{id}: {sys:?}"
         );
-        let (theirs, types) = dump_obs(&dir.join(format!("{id}.rtcm3")));
+        let (theirs, types) = dump_obs_gnss(&dir.join(format!("{id}.rtcm3")));
         for want in [1006, 1019, 1042, 1046, 1077, 1097, 1127] {
             assert!(types.contains(&want), "{id}: {want} missing from {types:?}");
         }
@@ -493,7 +387,11 @@ rows {per_system:?}, slips {slips:?}"
 
 #[test]
 fn same_seed_gives_byte_identical_multi_gnss_files() {
-    let (d1, d2, d3) = (temp_dir("seed-a"), temp_dir("seed-b"), temp_dir("seed-c"));
+    let (d1, d2, d3) = (
+        temp_dir("simgnss", "seed-a"),
+        temp_dir("simgnss", "seed-b"),
+        temp_dir("simgnss", "seed-c"),
+    );
     for (d, seed) in [(&d1, 9), (&d2, 9), (&d3, 10)] {
         simulate(&options(seed, d, 30.0)).expect("runs");
     }
