@@ -28,33 +28,14 @@ use cnrtk_gnss::coord::{geodetic_to_ecef, Geodetic};
 use cnrtk_gnss::{GpsTime, Sat, SignalCode, System};
 use std::collections::BTreeMap;
 
+mod support;
+use support::Rng;
+
 const L1: f64 = SPEED_OF_LIGHT_M_S / 1575.42e6;
 const L2: f64 = SPEED_OF_LIGHT_M_S / 1227.60e6;
 const DT_S: f64 = 30.0;
 const EPOCHS: usize = 360;
 const RISING_PRN: u8 = 27;
-
-/// xorshift64* with Box–Muller normals; fixed seed.
-struct Rng(u64);
-impl Rng {
-    fn next_u64(&mut self) -> u64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
-    }
-    fn uniform(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn normal(&mut self) -> f64 {
-        let u1 = self.uniform().max(1e-300);
-        let u2 = self.uniform();
-        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
-    }
-    fn int(&mut self, lo: i64, hi: i64) -> i64 {
-        lo + (self.uniform() * (hi - lo + 1) as f64).floor() as i64
-    }
-}
 
 fn gps(prn: u8) -> Sat {
     Sat::new(System::Gps, prn)

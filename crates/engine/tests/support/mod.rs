@@ -4,7 +4,8 @@
 //! observations (`1C`, `2W`) consistent with that geometry, with the true
 //! integer ambiguity of every arc known.
 //!
-//! Shared by the driver tests (`tests/driver.rs`) and the benchmark
+//! Shared by the driver tests (`tests/driver.rs`), the network AR tests
+//! (`tests/netar_*.rs`, its [`Rng`]) and the benchmark
 //! (`benches/engine.rs`, through `#[path]`): one copy only.
 //!
 //! Observation model (IS-GPS-200 conventions, RINEX phase sign), per station
@@ -57,8 +58,9 @@ pub const SIG2: SignalCode = SignalCode::new('2', 'W');
 const ORBIT_RADIUS_M: f64 = 42_164_000.0;
 
 /// xorshift64* with Box–Muller normals; fixed seed, deterministic.
+/// `Rng(state)` starts from a raw nonzero state, [`Rng::new`] from a seed.
 #[derive(Debug, Clone)]
-pub struct Rng(u64);
+pub struct Rng(pub u64);
 
 impl Rng {
     pub fn new(seed: u64) -> Rng {
