@@ -48,7 +48,9 @@
 //! phase bias of the virtual receiver: double differences do not see it.
 
 use crate::geometry::EpochGeometry;
-use crate::interp::{interpolate, interpolate_with_geometry, InterpOptions, UserCorrection};
+use crate::interp::{
+    interpolate, interpolate_with_geometry, InterpOptions, UserCorrection, UserCorrections,
+};
 use crate::snapshot::{LevelStatus, Snapshot};
 use crate::spp::group_delay_m;
 use crate::EngineError;
@@ -176,17 +178,12 @@ impl VrsGenerator {
         user_ecef_m: [f64; 3],
         store: &EphemerisStore,
     ) -> Result<ObsEpoch, EngineError> {
-        let user = interpolate(snapshot, network, user_ecef_m, store, &self.opts.interp)?;
-        // At a change of network: the previous network at the same epoch,
-        // for the common step between the two (module doc).
-        let previous = match self.last_network.as_deref() {
-            Some(old) if old != network => {
-                interpolate(snapshot, old, user_ecef_m, store, &self.opts.interp).ok()
-            }
-            _ => None,
-        };
-        let previous = previous.as_ref().map(|p| p.corrections.as_slice());
-        Ok(self.synthesize_with(user.time, network, &user.corrections, previous, store, None))
+        self.epoch_from(
+            network,
+            |net, opts| interpolate(snapshot, net, user_ecef_m, store, opts),
+            store,
+            None,
+        )
     }
 
     /// As [`Self::epoch`], the per-epoch work shared between generators
@@ -203,16 +200,32 @@ impl VrsGenerator {
         store: &EphemerisStore,
         shared: &EpochGeometry,
     ) -> Result<ObsEpoch, EngineError> {
-        let opts = &self.opts.interp;
-        let user = interpolate_with_geometry(snapshot, network, user_ecef_m, store, shared, opts)?;
+        self.epoch_from(
+            network,
+            |net, opts| interpolate_with_geometry(snapshot, net, user_ecef_m, store, shared, opts),
+            store,
+            Some(shared),
+        )
+    }
+
+    /// The virtual observations from `interp`olated corrections of
+    /// `network` and, at a change of network, of the previous network at
+    /// the same epoch (for the common step between the two, module doc);
+    /// with `shared` satellite states where they are of the epoch.
+    fn epoch_from(
+        &mut self,
+        network: &str,
+        interp: impl Fn(&str, &InterpOptions) -> Result<UserCorrections, EngineError>,
+        store: &EphemerisStore,
+        shared: Option<&EpochGeometry>,
+    ) -> Result<ObsEpoch, EngineError> {
+        let user = interp(network, &self.opts.interp)?;
         let previous = match self.last_network.as_deref() {
-            Some(old) if old != network => {
-                interpolate_with_geometry(snapshot, old, user_ecef_m, store, shared, opts).ok()
-            }
+            Some(old) if old != network => interp(old, &self.opts.interp).ok(),
             _ => None,
         };
         let previous = previous.as_ref().map(|p| p.corrections.as_slice());
-        let shared = (shared.time() == user.time).then_some(shared);
+        let shared = shared.filter(|g| g.time() == user.time);
         Ok(self.synthesize_with(
             user.time,
             network,
@@ -380,22 +393,34 @@ impl VrsGenerator {
             let g = match cached {
                 Some(g) => g,
                 None => {
-                    let g = match sat_state {
+                    // (range, line of sight, velocity, clock bias, drift)
+                    let look = match sat_state {
                         Some(s) => s.look(self.pos_ecef_m).map(|l| {
                             (
-                                l.range_m - SPEED_OF_LIGHT_M_S * l.clock_bias_s,
-                                dot(l.los_unit, l.vel_ecef_m_s)
-                                    - SPEED_OF_LIGHT_M_S * l.clock_drift,
+                                l.range_m,
+                                l.los_unit,
+                                l.vel_ecef_m_s,
+                                l.clock_bias_s,
+                                l.clock_drift,
                             )
                         }),
                         None => geometry(eph, self.pos_ecef_m, time).ok().map(|g| {
+                            let st = g.state;
                             (
-                                g.range_m - SPEED_OF_LIGHT_M_S * g.state.clock_bias_s,
-                                dot(g.los_unit, g.state.vel_ecef_m_s)
-                                    - SPEED_OF_LIGHT_M_S * g.state.clock_drift,
+                                g.range_m,
+                                g.los_unit,
+                                st.vel_ecef_m_s,
+                                st.clock_bias_s,
+                                st.clock_drift,
                             )
                         }),
                     };
+                    let g = look.map(|(range_m, los, vel, bias_s, drift)| {
+                        (
+                            range_m - SPEED_OF_LIGHT_M_S * bias_s,
+                            dot(los, vel) - SPEED_OF_LIGHT_M_S * drift,
+                        )
+                    });
                     geo.push((c.sat, c.iode, g));
                     g
                 }
