@@ -26,7 +26,7 @@
 //! present; per station: last epoch, latency, slips) and the operators'
 //! pins of users to networks (`/admin/pin`).
 
-use crate::metrics::label;
+use crate::metrics::{label, Histogram};
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::fmt::Write as _;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
@@ -117,29 +117,32 @@ struct EngineStatus {
 }
 
 /// Counters of the engine thread.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct EngineMetrics {
     pub epochs_processed: AtomicU64,
     pub epochs_late: AtomicU64,
     pub batches_dropped: AtomicU64,
     pub decode_errors: AtomicU64,
     pub ephemerides_added: AtomicU64,
-    process_buckets: [AtomicU64; PROCESS_BUCKETS_S.len()],
-    process_count: AtomicU64,
-    process_sum_us: AtomicU64,
+    process: Histogram<{ PROCESS_BUCKETS_S.len() }>,
+}
+
+impl Default for EngineMetrics {
+    fn default() -> EngineMetrics {
+        EngineMetrics {
+            epochs_processed: AtomicU64::new(0),
+            epochs_late: AtomicU64::new(0),
+            batches_dropped: AtomicU64::new(0),
+            decode_errors: AtomicU64::new(0),
+            ephemerides_added: AtomicU64::new(0),
+            process: Histogram::new(PROCESS_BUCKETS_S),
+        }
+    }
 }
 
 impl EngineMetrics {
     fn observe(&self, d: Duration) {
-        let s = d.as_secs_f64();
-        for (b, le) in self.process_buckets.iter().zip(PROCESS_BUCKETS_S) {
-            if s <= le {
-                b.fetch_add(1, Ordering::Relaxed);
-            }
-        }
-        self.process_count.fetch_add(1, Ordering::Relaxed);
-        self.process_sum_us
-            .fetch_add(d.as_micros() as u64, Ordering::Relaxed);
+        self.process.observe(d);
     }
 }
 
@@ -454,18 +457,11 @@ impl EngineService {
         ] {
             crate::metrics::counter(out, name, help, v);
         }
-        let name = "cnrtk_engine_process_seconds";
-        let _ = writeln!(
+        m.process.render(
             out,
-            "# HELP {name} time the engine took per epoch\n# TYPE {name} histogram"
+            "cnrtk_engine_process_seconds",
+            "time the engine took per epoch",
         );
-        for (b, le) in m.process_buckets.iter().zip(PROCESS_BUCKETS_S) {
-            let _ = writeln!(out, "{name}_bucket{{le=\"{le}\"}} {}", g(b));
-        }
-        let count = g(&m.process_count);
-        let _ = writeln!(out, "{name}_bucket{{le=\"+Inf\"}} {count}");
-        let _ = writeln!(out, "{name}_sum {}", g(&m.process_sum_us) as f64 / 1e6);
-        let _ = writeln!(out, "{name}_count {count}");
         if let Ok(s) = self.status.lock() {
             type NetField = fn(&NetworkSummary) -> f64;
             let per_net: [(&str, &str, NetField); 6] = [

@@ -57,6 +57,52 @@ fn header(out: &mut String, name: &str, kind: &str, help: &str) {
     let _ = writeln!(out, "# TYPE {name} {kind}");
 }
 
+/// A Prometheus histogram of durations over the upper bounds `bounds`
+/// (seconds): cumulative buckets, count and sum.
+#[derive(Debug)]
+pub(crate) struct Histogram<const N: usize> {
+    bounds: [f64; N],
+    buckets: [AtomicU64; N],
+    count: AtomicU64,
+    sum_us: AtomicU64,
+}
+
+impl<const N: usize> Histogram<N> {
+    pub(crate) fn new(bounds: [f64; N]) -> Histogram<N> {
+        Histogram {
+            bounds,
+            buckets: std::array::from_fn(|_| AtomicU64::new(0)),
+            count: AtomicU64::new(0),
+            sum_us: AtomicU64::new(0),
+        }
+    }
+
+    pub(crate) fn observe(&self, d: std::time::Duration) {
+        let s = d.as_secs_f64();
+        for (b, le) in self.buckets.iter().zip(self.bounds) {
+            if s <= le {
+                add(b);
+            }
+        }
+        add(&self.count);
+        self.sum_us
+            .fetch_add(d.as_micros() as u64, Ordering::Relaxed);
+    }
+
+    /// The histogram with its HELP and TYPE lines.
+    pub(crate) fn render(&self, out: &mut String, name: &str, help: &str) {
+        let g = |c: &AtomicU64| c.load(Ordering::Relaxed);
+        header(out, name, "histogram", help);
+        for (b, le) in self.buckets.iter().zip(self.bounds) {
+            let _ = writeln!(out, "{name}_bucket{{le=\"{le}\"}} {}", g(b));
+        }
+        let count = g(&self.count);
+        let _ = writeln!(out, "{name}_bucket{{le=\"+Inf\"}} {count}");
+        let _ = writeln!(out, "{name}_sum {}", g(&self.sum_us) as f64 / 1e6);
+        let _ = writeln!(out, "{name}_count {count}");
+    }
+}
+
 /// One unlabelled counter with its HELP and TYPE lines.
 pub(crate) fn counter(out: &mut String, name: &str, help: &str, value: u64) {
     header(out, name, "counter", help);

@@ -58,7 +58,7 @@ use crate::config::{MountKind, MsmFormat};
 use crate::coverage::{Coverage, NetworkSelector, Selection};
 use crate::engine_task::{EngineService, Published};
 use crate::hub::unix_ms;
-use crate::metrics::{label, Metrics};
+use crate::metrics::{label, Histogram, Metrics};
 use crate::rover::{line_gga, write_with_body, GgaLines};
 use crate::run::Shared;
 use crate::session::{SessionInfo, SessionKind};
@@ -124,7 +124,7 @@ struct RoverView {
 }
 
 /// Counters and live sessions of the `vrs` mounts.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct VrsBook {
     pub sessions: AtomicU64,
     pub no_gga: AtomicU64,
@@ -137,11 +137,29 @@ pub struct VrsBook {
     pub synthesis_errors: AtomicU64,
     pub encode_errors: AtomicU64,
     pub lag_disconnects: AtomicU64,
-    delay_buckets: [AtomicU64; DELAY_BUCKETS_S.len()],
-    delay_count: AtomicU64,
-    delay_sum_us: AtomicU64,
+    delay: Histogram<{ DELAY_BUCKETS_S.len() }>,
     next_id: AtomicU64,
     live: Mutex<BTreeMap<u64, RoverView>>,
+}
+
+impl Default for VrsBook {
+    fn default() -> VrsBook {
+        VrsBook {
+            sessions: AtomicU64::new(0),
+            no_gga: AtomicU64::new(0),
+            out_of_coverage: AtomicU64::new(0),
+            switches_kept: AtomicU64::new(0),
+            switches_new_station: AtomicU64::new(0),
+            master_fallbacks: AtomicU64::new(0),
+            epochs_sent: AtomicU64::new(0),
+            synthesis_errors: AtomicU64::new(0),
+            encode_errors: AtomicU64::new(0),
+            lag_disconnects: AtomicU64::new(0),
+            delay: Histogram::new(DELAY_BUCKETS_S),
+            next_id: AtomicU64::new(0),
+            live: Mutex::new(BTreeMap::new()),
+        }
+    }
 }
 
 fn inc(c: &AtomicU64) {
@@ -150,15 +168,7 @@ fn inc(c: &AtomicU64) {
 
 impl VrsBook {
     fn observe_delay(&self, d: Duration) {
-        let s = d.as_secs_f64();
-        for (b, le) in self.delay_buckets.iter().zip(DELAY_BUCKETS_S) {
-            if s <= le {
-                inc(b);
-            }
-        }
-        inc(&self.delay_count);
-        self.delay_sum_us
-            .fetch_add(d.as_micros() as u64, Ordering::Relaxed);
+        self.delay.observe(d);
     }
 
     fn update(&self, id: u64, f: impl FnOnce(&mut RoverView)) {
@@ -275,18 +285,11 @@ impl VrsBook {
         for (n, c) in per_net {
             let _ = writeln!(out, "{name}{{network=\"{}\"}} {c}", label(&n));
         }
-        let name = "cnrtk_vrs_delay_seconds";
-        let _ = writeln!(
+        self.delay.render(
             out,
-            "# HELP {name} engine epoch published to the last byte written to a vrs rover\n# TYPE {name} histogram"
+            "cnrtk_vrs_delay_seconds",
+            "engine epoch published to the last byte written to a vrs rover",
         );
-        for (b, le) in self.delay_buckets.iter().zip(DELAY_BUCKETS_S) {
-            let _ = writeln!(out, "{name}_bucket{{le=\"{le}\"}} {}", g(b));
-        }
-        let count = g(&self.delay_count);
-        let _ = writeln!(out, "{name}_bucket{{le=\"+Inf\"}} {count}");
-        let _ = writeln!(out, "{name}_sum {}", g(&self.delay_sum_us) as f64 / 1e6);
-        let _ = writeln!(out, "{name}_count {count}");
     }
 }
 
