@@ -6,7 +6,11 @@
 //! `SOURCE`, data moved by whole GPS weeks to the wall clock's week as the
 //! e2e suite does), and connects N NTRIP rovers to the mount, each sending
 //! its own moving GGA (start within ±5 km of MATA, 10 m/s east, one GGA a
-//! second). All rovers run as tokio tasks on one thread.
+//! second, the rovers' seconds spread evenly). The rovers connect from
+//! tokio tasks, then one thread runs them all from one epoll set (mio),
+//! sleeping `--poll-gap-ms` (1 ms) after a wake-up that found data, as the
+//! relay load tool does: on loopback the writer pays for waking the
+//! reader, which a real fleet of rovers elsewhere would not cost it.
 //!
 //! Phases: warm-up (06:00–07:00 data at 20 epochs a second, no rovers:
 //! network AR fixes); a baseline of `--baseline` epochs at the paced rate
@@ -49,7 +53,7 @@ use cnrtk_proto::ntrip::{
 use cnrtk_tools::replay::{self, ReplayOptions, StationEncoder};
 use cnrtk_tools::scenario::{self, parse_gpst};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use tokio::sync::{mpsc, watch, Semaphore};
+use tokio::sync::{mpsc, Semaphore};
 
 const WEEK_S: f64 = 604_800.0;
 const MOUNT: &str = "CNRTK_VRS";
@@ -71,6 +75,8 @@ struct Args {
     period: Duration,
     port: u16,
     cnrtkd: PathBuf,
+    /// The rover thread's sleep after a wake-up that found data.
+    poll_gap: Duration,
 }
 
 fn parse_args() -> anyhow::Result<Args> {
@@ -88,6 +94,7 @@ fn parse_args() -> anyhow::Result<Args> {
         period: Duration::from_millis(1000),
         port: 24_101,
         cnrtkd: default_cnrtkd,
+        poll_gap: Duration::from_millis(1),
     };
     let mut it = std::env::args().skip(1);
     while let Some(k) = it.next() {
@@ -99,8 +106,9 @@ fn parse_args() -> anyhow::Result<Args> {
             "--period-ms" => a.period = Duration::from_millis(v()?.parse()?),
             "--port" => a.port = v()?.parse()?,
             "--cnrtkd" => a.cnrtkd = PathBuf::from(v()?),
+            "--poll-gap-ms" => a.poll_gap = Duration::from_millis(v()?.parse()?),
             other => bail!(
-                "unknown argument {other}; use --rovers N --epochs K [--baseline B] [--period-ms MS] [--port P] [--cnrtkd PATH]"
+                "unknown argument {other}; use --rovers N --epochs K [--baseline B] [--period-ms MS] [--poll-gap-ms MS] [--port P] [--cnrtkd PATH]"
             ),
         }
     }
@@ -362,56 +370,55 @@ struct RoverLog {
     error: Option<String>,
 }
 
-/// One rover: connects, sends its moving GGA every second, records the
-/// arrival of every epoch's last MSM frame until `stop`.
-async fn rover(
-    i: usize,
-    addr: SocketAddr,
-    mata: [f64; 3],
-    connect: Arc<Semaphore>,
-    connected: Arc<AtomicUsize>,
-    mut stop: watch::Receiver<bool>,
-) -> RoverLog {
-    let mut log = RoverLog::default();
+/// The moving GGA of rover `i`: start within ±5 km of MATA, 10 m/s east
+/// (wrapping within the ±5 km square), `s` seconds after `t0`.
+fn gga_line(i: usize, mata: [f64; 3], s: f64) -> String {
     let origin = ecef_to_geodetic(mata);
     let e0 = ((i * 7919) % 10_000) as f64 - 5000.0;
     let n0 = ((i * 104_729) % 10_000) as f64 - 5000.0;
-    let t0 = Instant::now();
-    let gga = move || {
-        let s = t0.elapsed().as_secs_f64();
-        let e = (e0 + 10.0 * s + 5000.0).rem_euclid(10_000.0) - 5000.0;
-        let d = enu_to_ecef(origin, [e, n0, 0.0]);
-        let p = ecef_to_geodetic([mata[0] + d[0], mata[1] + d[1], mata[2] + d[2]]);
-        let mut line = Gga::from_position_at(p, wall_clock_gpst()).to_sentence();
-        if !line.ends_with('\n') {
-            line.push_str("\r\n");
-        }
-        line
-    };
-    let permit = connect.acquire().await;
-    let stream = match tokio::time::timeout(
+    let e = (e0 + 10.0 * s + 5000.0).rem_euclid(10_000.0) - 5000.0;
+    let d = enu_to_ecef(origin, [e, n0, 0.0]);
+    let p = ecef_to_geodetic([mata[0] + d[0], mata[1] + d[1], mata[2] + d[2]]);
+    let mut line = Gga::from_position_at(p, wall_clock_gpst()).to_sentence();
+    if !line.ends_with('\n') {
+        line.push_str("\r\n");
+    }
+    line
+}
+
+/// One connected rover: its socket, and the stream bytes that came with
+/// the `200` reply.
+struct Connected {
+    stream: StdTcpStream,
+    first_bytes: Vec<u8>,
+}
+
+/// Connects rover `i` and sends its request with its first GGA (NTRIP v1).
+async fn connect_rover(
+    i: usize,
+    addr: SocketAddr,
+    mata: [f64; 3],
+    t0: Instant,
+    connect: Arc<Semaphore>,
+    connected: Arc<AtomicUsize>,
+) -> Result<Connected, String> {
+    let _permit = connect.acquire().await;
+    let mut stream = match tokio::time::timeout(
         Duration::from_secs(30),
         tokio::net::TcpStream::connect(addr),
     )
     .await
     {
         Ok(Ok(s)) => s,
-        Ok(Err(e)) => {
-            log.error = Some(format!("connect: {e}"));
-            return log;
-        }
-        Err(_) => {
-            log.error = Some("connect timeout".into());
-            return log;
-        }
+        Ok(Err(e)) => return Err(format!("connect: {e}")),
+        Err(_) => return Err("connect timeout".into()),
     };
     let _ = stream.set_nodelay(true);
-    let (mut rd, mut wr) = stream.into_split();
     let mut head = Vec::new();
     let host = addr.to_string();
     let creds = Credentials::new(USER, PASSWORD);
-    let first = gga();
-    if let Err(e) = ntrip::write_get(
+    let first = gga_line(i, mata, t0.elapsed().as_secs_f64());
+    ntrip::write_get(
         &mut head,
         &GetRequest {
             version: NtripVersion::V1,
@@ -421,23 +428,18 @@ async fn rover(
             gga: Some(first.as_str()),
             user_agent: ntrip::AGENT,
         },
-    ) {
-        log.error = Some(format!("request: {e}"));
-        return log;
-    }
-    if wr.write_all(&head).await.is_err() {
-        log.error = Some("write request".into());
-        return log;
-    }
+    )
+    .map_err(|e| format!("request: {e}"))?;
+    stream
+        .write_all(&head)
+        .await
+        .map_err(|_| "write request".to_string())?;
     let mut buf = vec![0u8; 8192];
     let mut acc = Vec::new();
     let data_start = loop {
-        let n = match tokio::time::timeout(Duration::from_secs(60), rd.read(&mut buf)).await {
+        let n = match tokio::time::timeout(Duration::from_secs(60), stream.read(&mut buf)).await {
             Ok(Ok(n)) if n > 0 => n,
-            _ => {
-                log.error = Some("no answer".into());
-                return log;
-            }
+            _ => return Err("no answer".into()),
         };
         acc.extend_from_slice(&buf[..n]);
         match ntrip::parse_response(&acc) {
@@ -447,59 +449,153 @@ async fn rover(
             }) => break consumed,
             Ok(Parsed::Incomplete) => {}
             other => {
-                log.error = Some(format!(
+                return Err(format!(
                     "refused: {other:?} {:?}",
                     String::from_utf8_lossy(&acc)
-                ));
-                return log;
+                ))
             }
         }
     };
-    drop(permit);
     connected.fetch_add(1, Ordering::Relaxed);
-    let mut scanner = FrameScanner::new();
-    let mut gps_tow: Option<u32> = None;
-    let mut on_bytes = |bytes: &[u8], log: &mut RoverLog, at: Instant| {
+    let stream = stream.into_std().map_err(|e| format!("into_std: {e}"))?;
+    Ok(Connected {
+        stream,
+        first_bytes: acc[data_start..].to_vec(),
+    })
+}
+
+/// Finds the epochs in a rover's stream: the GPS MSM's time of week, and
+/// the last MSM frame of the epoch (DF393 = 0).
+#[derive(Default)]
+struct EpochScanner {
+    scanner: FrameScanner,
+    gps_tow: Option<u32>,
+}
+
+impl EpochScanner {
+    fn push(&mut self, bytes: &[u8], log: &mut RoverLog, at: Instant) {
         log.bytes += bytes.len() as u64;
-        scanner.push(bytes);
-        while let Some(f) = scanner.next_frame() {
+        self.scanner.push(bytes);
+        while let Some(f) = self.scanner.next_frame() {
             let p = &f.payload;
             if (1071..=1077).contains(&f.msg_type) {
-                gps_tow = Some(bits(p, 24, 30) as u32);
+                self.gps_tow = Some(bits(p, 24, 30) as u32);
             }
             let msm = (1071..=1137).contains(&f.msg_type) && (1..=7).contains(&(f.msg_type % 10));
             if msm && bits(p, 54, 1) == 0 {
-                if let Some(t) = gps_tow.take() {
+                if let Some(t) = self.gps_tow.take() {
                     log.epochs.push((t, at));
                 }
             }
         }
-    };
-    on_bytes(&acc[data_start..], &mut log, Instant::now());
-    let mut tick = tokio::time::interval(Duration::from_secs(1));
-    tick.tick().await;
-    loop {
-        tokio::select! {
-            _ = stop.changed() => break,
-            _ = tick.tick() => {
-                if wr.write_all(gga().as_bytes()).await.is_err() {
-                    log.error = Some("GGA write".into());
-                    break;
+    }
+}
+
+/// Runs every connected rover on this one thread from one epoll set (mio)
+/// until `stop`: reads their streams (receipt time of each epoch's last
+/// byte) and sends each rover's moving GGA once a second, the rovers'
+/// seconds spread evenly. After a wake-up that found data the thread
+/// sleeps `gap` before it polls again, so a burst of thousands of writes
+/// costs it tens of wake-ups rather than one each (on loopback the writer
+/// pays for waking the reader). A receipt is late by up to the gap and the
+/// loop's own time, never early.
+fn fleet(
+    rovers: Vec<(usize, Connected)>,
+    mata: [f64; 3],
+    t0: Instant,
+    gap: Duration,
+    stop: &std::sync::atomic::AtomicBool,
+) -> anyhow::Result<Vec<(usize, RoverLog)>> {
+    use mio::{Events, Interest, Poll, Token};
+    let mut poll = Poll::new()?;
+    let n = rovers.len();
+    let mut socks = Vec::with_capacity(n);
+    let mut logs = Vec::with_capacity(n);
+    let mut scanners: Vec<EpochScanner> = Vec::with_capacity(n);
+    let start = Instant::now();
+    for (k, (i, c)) in rovers.into_iter().enumerate() {
+        c.stream.set_nonblocking(true)?;
+        let mut m = mio::net::TcpStream::from_std(c.stream);
+        poll.registry()
+            .register(&mut m, Token(k), Interest::READABLE)?;
+        socks.push(m);
+        let mut log = RoverLog::default();
+        let mut sc = EpochScanner::default();
+        sc.push(&c.first_bytes, &mut log, start);
+        logs.push((i, log));
+        scanners.push(sc);
+    }
+    let mut open = vec![true; n];
+    let mut events = Events::with_capacity(n.max(64));
+    let mut buf = vec![0u8; 16384];
+    // Rover k sends at start + k/n s + whole seconds.
+    let mut next_gga = 0usize;
+    let mut gga_round = 1u64;
+    while !stop.load(Ordering::Relaxed) {
+        let due = |round: u64, k: usize| {
+            start + Duration::from_secs_f64(round as f64 + k as f64 / n.max(1) as f64)
+        };
+        let now = Instant::now();
+        while n > 0 && due(gga_round, next_gga) <= now {
+            let k = next_gga;
+            if open[k] {
+                let line = gga_line(logs[k].0, mata, t0.elapsed().as_secs_f64());
+                // A GGA line fits any socket buffer; a failed write ends the rover.
+                if socks[k].write(line.as_bytes()).is_err() {
+                    open[k] = false;
+                    logs[k].1.error = Some("GGA write".into());
                 }
             }
-            r = rd.read(&mut buf) => match r {
-                Ok(n) if n > 0 => {
-                    let at = Instant::now();
-                    on_bytes(&buf[..n], &mut log, at);
+            next_gga += 1;
+            if next_gga == n {
+                next_gga = 0;
+                gga_round += 1;
+            }
+        }
+        let wait = if n > 0 {
+            due(gga_round, next_gga)
+                .saturating_duration_since(Instant::now())
+                .min(Duration::from_millis(100))
+        } else {
+            Duration::from_millis(100)
+        };
+        poll.poll(&mut events, Some(wait))?;
+        let mut any = false;
+        for ev in events.iter() {
+            let k = ev.token().0;
+            if !open[k] {
+                continue;
+            }
+            loop {
+                match socks[k].read(&mut buf) {
+                    Ok(0) => {
+                        open[k] = false;
+                        logs[k].1.error = Some("stream closed".into());
+                        break;
+                    }
+                    Ok(r) => {
+                        any = true;
+                        let at = Instant::now();
+                        scanners[k].push(&buf[..r], &mut logs[k].1, at);
+                        if r < buf.len() {
+                            break;
+                        }
+                    }
+                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
+                    Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                    Err(e) => {
+                        open[k] = false;
+                        logs[k].1.error = Some(format!("read: {e}"));
+                        break;
+                    }
                 }
-                _ => {
-                    log.error = Some("stream closed".into());
-                    break;
-                }
-            },
+            }
+        }
+        if any && !gap.is_zero() {
+            std::thread::sleep(gap);
         }
     }
-    log
+    Ok(logs)
 }
 
 fn quantile(v: &[f64], q: f64) -> f64 {
@@ -600,32 +696,54 @@ fn main() -> anyhow::Result<()> {
         let engine_cpu_per_epoch_s = (cpu_s(pid) - cpu_b0) / args.baseline.max(1) as f64;
         let _ = tb0;
         let rss0 = rss_kib(pid);
-        // Rovers.
-        let (stop_tx, stop_rx) = watch::channel(false);
+        // Rovers: connected by tokio tasks, then run by one epoll thread.
         let connect = Arc::new(Semaphore::new(256));
         let connected = Arc::new(AtomicUsize::new(0));
         let t_conn = Instant::now();
         let mut handles = Vec::with_capacity(args.rovers);
         for i in 0..args.rovers {
-            handles.push(tokio::spawn(rover(
+            handles.push(tokio::spawn(connect_rover(
                 i,
                 addr,
                 mata,
+                t_conn,
                 connect.clone(),
                 connected.clone(),
-                stop_rx.clone(),
             )));
         }
-        while connected.load(Ordering::Relaxed) < args.rovers
-            && t_conn.elapsed() < Duration::from_secs(120)
-        {
-            tokio::time::sleep(Duration::from_millis(100)).await;
+        let mut ready = Vec::with_capacity(args.rovers);
+        let mut failed: Vec<(usize, RoverLog)> = Vec::new();
+        for (i, h) in handles.into_iter().enumerate() {
+            match h.await {
+                Ok(Ok(c)) => ready.push((i, c)),
+                Ok(Err(e)) => failed.push((
+                    i,
+                    RoverLog {
+                        error: Some(e),
+                        ..RoverLog::default()
+                    },
+                )),
+                Err(e) => failed.push((
+                    i,
+                    RoverLog {
+                        error: Some(format!("task: {e}")),
+                        ..RoverLog::default()
+                    },
+                )),
+            }
         }
         let connect_s = t_conn.elapsed().as_secs_f64();
+        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let runner = {
+            let stop = stop.clone();
+            let gap = args.poll_gap;
+            std::thread::spawn(move || fleet(ready, mata, t_conn, gap, &stop))
+        };
         // Let the sessions settle (first GGA, first epoch served).
         tokio::time::sleep(Duration::from_secs(2)).await;
         let rss1 = rss_kib(pid);
         let cpu0 = cpu_s(pid);
+        let own0 = cpu_s(std::process::id());
         let t_meas = Instant::now();
         go_tx.send(()).await?;
         let p = next(phase_rx.recv().await)?;
@@ -635,14 +753,17 @@ fn main() -> anyhow::Result<()> {
         // The last epoch's bytes.
         tokio::time::sleep(Duration::from_millis(1000)).await;
         let cpu1 = cpu_s(pid);
+        let own_cpu = cpu_s(std::process::id()) - own0;
         let wall_s = t_meas.elapsed().as_secs_f64();
         let rss2 = rss_kib(pid);
-        let _ = stop_tx.send(true);
-        let mut logs = Vec::with_capacity(handles.len());
-        for h in handles {
-            logs.push(h.await.unwrap_or_default());
-        }
+        stop.store(true, Ordering::Relaxed);
+        let mut logs = runner
+            .join()
+            .map_err(|_| anyhow!("rover thread panicked"))??;
+        logs.extend(failed);
+        let logs: Vec<RoverLog> = logs.into_iter().map(|(_, l)| l).collect();
         Ok((
+            own_cpu,
             engine_cpu_per_epoch_s,
             rss0,
             rss1,
@@ -655,7 +776,7 @@ fn main() -> anyhow::Result<()> {
         ))
     });
     let up_result = up.join().map_err(|_| anyhow!("uploader panicked"))?;
-    let (engine_cpu_per_epoch_s, rss0, rss1, rss2, cpu0, cpu1, wall_s, connect_s, logs) = out?;
+    let (own_cpu, engine_cpu_per_epoch_s, rss0, rss1, rss2, cpu0, cpu1, wall_s, connect_s, logs) = out?;
     up_result?;
     let completion = completion.lock().map_err(|_| anyhow!("lock"))?.clone();
     let measured: BTreeSet<u32> = completion.keys().copied().collect();
@@ -692,6 +813,7 @@ fn main() -> anyhow::Result<()> {
         "rovers": args.rovers,
         "epochs": measured.len(),
         "period_ms": args.period.as_millis() as u64,
+        "poll_gap_ms": args.poll_gap.as_millis() as u64,
         "connect_s": connect_s,
         "delay_ms": {
             "p50": quantile(&delays_ms, 0.5),
@@ -705,6 +827,7 @@ fn main() -> anyhow::Result<()> {
         "engine_cpu_ms_per_epoch": engine_cpu_per_epoch_s * 1e3,
         "cpu_us_per_rover_epoch": cpu / (n * k) * 1e6,
         "cpu_us_per_rover_epoch_less_engine": net_cpu / (n * k) * 1e6,
+        "generator_cpu_us_per_rover_epoch": own_cpu / (n * k) * 1e6,
         "rss_kib_before": rss0,
         "rss_kib_with_rovers": rss1,
         "rss_kib_end": rss2,

@@ -163,6 +163,8 @@ pub struct EngineService {
     pub metrics: Arc<EngineMetrics>,
     /// `vrs` rover counters and sessions.
     pub vrs: crate::vrs::VrsBook,
+    /// Each published epoch, for the `vrs` epoch server.
+    vrs_signal: Arc<crate::vrs::EpochSignal>,
     pins: RwLock<BTreeMap<String, String>>,
     next_station_id: AtomicU32,
     stop: Arc<AtomicBool>,
@@ -238,6 +240,7 @@ impl EngineService {
         let status = Arc::new(Mutex::new(EngineStatus::default()));
         let metrics = Arc::new(EngineMetrics::default());
         let stop = Arc::new(AtomicBool::new(false));
+        let vrs_signal = Arc::new(crate::vrs::EpochSignal::default());
         let mut runner = Runner {
             engine,
             defs,
@@ -256,6 +259,7 @@ impl EngineService {
             deadline: config.engine.epoch_deadline,
             interp: interp_options(config),
             tx: pub_tx,
+            vrs_signal: vrs_signal.clone(),
             status: status.clone(),
             metrics: metrics.clone(),
         };
@@ -267,7 +271,12 @@ impl EngineService {
         let stop_thread = stop.clone();
         std::thread::Builder::new()
             .name("cnrtk-engine".to_string())
-            .spawn(move || runner.run(rx, &stop_thread))
+            .spawn(move || {
+                // However the thread ends (even by a panic), the vrs
+                // epoch server learns that no epoch will come.
+                let _stopped = crate::vrs::StopOnDrop(runner.vrs_signal.clone());
+                runner.run(rx, &stop_thread)
+            })
             .map_err(EngineStartError::Thread)?;
         info!(
             networks = config.networks.len(),
@@ -280,6 +289,7 @@ impl EngineService {
             status,
             metrics,
             vrs: crate::vrs::VrsBook::default(),
+            vrs_signal,
             pins: RwLock::new(BTreeMap::new()),
             next_station_id: AtomicU32::new(0),
             stop,
@@ -299,6 +309,11 @@ impl EngineService {
         let Some(tx) = self.input.lock().ok().and_then(|mut t| t.take()) else {
             return;
         };
+        if let Err(e) =
+            crate::vrs::spawn_server(self, self.vrs_signal.clone(), shared.metrics.clone())
+        {
+            error!(error = %e, "cannot start the vrs epoch server thread: vrs rovers get no epochs");
+        }
         for id in &self.network_stations {
             let tx = tx.clone();
             let shared2 = shared.clone();
@@ -664,6 +679,7 @@ struct Runner {
     /// per-epoch geometry).
     interp: InterpOptions,
     tx: watch::Sender<Option<Arc<Published>>>,
+    vrs_signal: Arc<crate::vrs::EpochSignal>,
     status: Arc<Mutex<EngineStatus>>,
     metrics: Arc<EngineMetrics>,
 }
@@ -886,8 +902,10 @@ impl Runner {
             geometry,
             processed_at: Instant::now(),
         };
+        let published = Arc::new(published);
+        self.vrs_signal.offer(published.clone());
         // No receivers is fine: nobody is connected.
-        self.tx.send_replace(Some(Arc::new(published)));
+        self.tx.send_replace(Some(published));
     }
 }
 

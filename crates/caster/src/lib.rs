@@ -10,6 +10,7 @@ pub mod batch;
 pub mod config;
 pub mod coverage;
 pub mod engine_task;
+pub mod fanout;
 pub mod hub;
 pub mod ingest;
 pub mod logging;

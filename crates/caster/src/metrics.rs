@@ -89,6 +89,29 @@ impl<const N: usize> Histogram<N> {
             .fetch_add(d.as_micros() as u64, Ordering::Relaxed);
     }
 
+    /// Adds many samples at once (one atomic add per bucket, not per
+    /// sample: for the per-epoch batch of a worker thread).
+    pub(crate) fn observe_all(&self, samples: &[std::time::Duration]) {
+        if samples.is_empty() {
+            return;
+        }
+        let mut counts = [0u64; N];
+        let mut sum_us = 0u64;
+        for d in samples {
+            let s = d.as_secs_f64();
+            for (c, le) in counts.iter_mut().zip(self.bounds) {
+                *c += u64::from(s <= le);
+            }
+            sum_us += d.as_micros() as u64;
+        }
+        for (b, c) in self.buckets.iter().zip(counts) {
+            b.fetch_add(c, Ordering::Relaxed);
+        }
+        self.count
+            .fetch_add(samples.len() as u64, Ordering::Relaxed);
+        self.sum_us.fetch_add(sum_us, Ordering::Relaxed);
+    }
+
     /// The histogram with its HELP and TYPE lines.
     pub(crate) fn render(&self, out: &mut String, name: &str, help: &str) {
         let g = |c: &AtomicU64| c.load(Ordering::Relaxed);
@@ -334,6 +357,30 @@ mod tests {
     use super::*;
     use crate::hub::StationHandle;
     use std::sync::Arc;
+
+    #[test]
+    fn a_batch_of_samples_renders_as_the_samples_one_by_one() {
+        use std::time::Duration;
+        let bounds = [0.001, 0.01, 0.1, 1.0];
+        let samples: Vec<Duration> = [0.0005, 0.001, 0.004, 0.02, 0.5, 2.0, 0.0999]
+            .iter()
+            .map(|s| Duration::from_secs_f64(*s))
+            .collect();
+        let one = Histogram::new(bounds);
+        for d in &samples {
+            one.observe(*d);
+        }
+        let batch = Histogram::new(bounds);
+        batch.observe_all(&samples[..3]);
+        batch.observe_all(&[]);
+        batch.observe_all(&samples[3..]);
+        let (mut a, mut b) = (String::new(), String::new());
+        one.render(&mut a, "x_seconds", "x");
+        batch.render(&mut b, "x_seconds", "x");
+        assert_eq!(a, b);
+        assert!(a.contains("x_seconds_bucket{le=\"0.01\"} 3\n"), "{a}");
+        assert!(a.contains("x_seconds_count 7\n"), "{a}");
+    }
 
     #[test]
     fn renders_station_and_mount_labels() {

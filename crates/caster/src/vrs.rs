@@ -30,14 +30,25 @@
 //! on a borrowed snapshot (never a copy of it); what is the same for every
 //! rover of an epoch (satellite states, the networks' served signals) is
 //! built once by the engine thread and published with the snapshot
-//! (`Published::geometry`, cnrtk-engine's `EpochGeometry`). The sessions
-//! are tasks of the multi-thread runtime, so one epoch's rovers spread
-//! over the cores; each epoch goes out as one write per rover.
+//! (`Published::geometry`, cnrtk-engine's `EpochGeometry`).
+//!
+//! No rover's task is woken per epoch. After the first GGA a session hands
+//! its socket (non-blocking, taken off the runtime) to a [`VrsSlot`] in the
+//! [`VrsBook`]; one OS thread, the epoch server ([`spawn_server`]), gets
+//! every published epoch and serves all live slots, spread over the cores
+//! ([`crate::fanout`]): for each rover it reads the GGA lines sent since the
+//! last epoch, chooses the network, makes and encodes the virtual epoch and
+//! writes it with one non-blocking write. Only what a socket does not take
+//! goes back to the session's task, which finishes it within
+//! `rover_max_lag_s` (the server skips that rover's epochs meanwhile, and
+//! counts them) or drops the rover as lagging. A rover that closed is
+//! noticed by the server's read at the next epoch, or by its task every
+//! [`IDLE_READ`] while no epoch comes.
 
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
 use cnrtk_engine::snapshot::{LevelStatus, Snapshot};
@@ -50,8 +61,10 @@ use cnrtk_proto::ntrip::{self, NtripRequest, NtripVersion, Reply, Role};
 use cnrtk_proto::station::{encode_frame_of, ReceiverAntenna, StationArp, StationMessage};
 use serde_json::{json, Value};
 use std::fmt::Write as _;
+use std::io::{Read as _, Write as _};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
+use tokio::sync::Notify;
 use tracing::{debug, info, warn};
 
 use crate::config::{MountKind, MsmFormat};
@@ -108,21 +121,6 @@ impl VrsPlan {
     }
 }
 
-/// What `/status` shows of one `vrs` rover.
-#[derive(Debug, Clone)]
-struct RoverView {
-    user: String,
-    mount: String,
-    peer: SocketAddr,
-    network: Option<String>,
-    station_id: u16,
-    virtual_pos_ecef_m: [f64; 3],
-    pinned: Option<String>,
-    switches: u64,
-    new_stations: u64,
-    epochs: u64,
-}
-
 /// Counters and live sessions of the `vrs` mounts.
 #[derive(Debug)]
 pub struct VrsBook {
@@ -137,9 +135,13 @@ pub struct VrsBook {
     pub synthesis_errors: AtomicU64,
     pub encode_errors: AtomicU64,
     pub lag_disconnects: AtomicU64,
+    /// Epochs a rover missed because its socket had not taken the one
+    /// before yet.
+    pub epochs_skipped: AtomicU64,
     delay: Histogram<{ DELAY_BUCKETS_S.len() }>,
     next_id: AtomicU64,
-    live: Mutex<BTreeMap<u64, RoverView>>,
+    /// The live sessions, by id: what the epoch server serves.
+    live: Mutex<BTreeMap<u64, Arc<VrsSlot>>>,
 }
 
 impl Default for VrsBook {
@@ -155,6 +157,7 @@ impl Default for VrsBook {
             synthesis_errors: AtomicU64::new(0),
             encode_errors: AtomicU64::new(0),
             lag_disconnects: AtomicU64::new(0),
+            epochs_skipped: AtomicU64::new(0),
             delay: Histogram::new(DELAY_BUCKETS_S),
             next_id: AtomicU64::new(0),
             live: Mutex::new(BTreeMap::new()),
@@ -166,40 +169,43 @@ fn inc(c: &AtomicU64) {
     Metrics::inc(c);
 }
 
+/// Locks a mutex, taking the data of a poisoned one as it is (a panic in
+/// one rover's work must not stop the others).
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 impl VrsBook {
-    fn observe_delay(&self, d: Duration) {
-        self.delay.observe(d);
+    /// The live sessions now.
+    fn slots(&self) -> Vec<Arc<VrsSlot>> {
+        lock(&self.live).values().cloned().collect()
     }
 
-    fn update(&self, id: u64, f: impl FnOnce(&mut RoverView)) {
-        if let Ok(mut m) = self.live.lock() {
-            if let Some(v) = m.get_mut(&id) {
-                f(v);
-            }
-        }
+    /// `vrs` rovers being served now.
+    pub fn live_sessions(&self) -> usize {
+        lock(&self.live).len()
     }
 
     /// The live `vrs` rovers (for `/status`).
     pub fn sessions_json(&self) -> Value {
-        let Ok(m) = self.live.lock() else {
-            return Value::Null;
-        };
         Value::Array(
-            m.values()
-                .map(|v| {
-                    let g = ecef_to_geodetic(v.virtual_pos_ecef_m);
+            self.slots()
+                .iter()
+                .map(|slot| {
+                    let st = lock(&slot.state);
+                    let g = ecef_to_geodetic(st.virtual_pos);
                     json!({
-                        "user": v.user,
-                        "mount": v.mount,
-                        "peer": v.peer.to_string(),
-                        "network": v.network,
-                        "station_id": v.station_id,
-                        "virtual_position_ecef_m": v.virtual_pos_ecef_m,
+                        "user": slot.user,
+                        "mount": slot.mount,
+                        "peer": slot.peer.to_string(),
+                        "network": st.network,
+                        "station_id": st.station_id,
+                        "virtual_position_ecef_m": st.virtual_pos,
                         "virtual_position_deg": [g.lat_rad.to_degrees(), g.lon_rad.to_degrees(), g.height_m],
-                        "pinned": v.pinned,
-                        "switches": v.switches,
-                        "new_stations": v.new_stations,
-                        "epochs": v.epochs,
+                        "pinned": st.pinned,
+                        "switches": st.switches,
+                        "new_stations": st.new_stations,
+                        "epochs": st.epochs,
                     })
                 })
                 .collect(),
@@ -229,6 +235,11 @@ impl VrsBook {
                 "cnrtk_vrs_epochs_sent_total",
                 "virtual station epochs written to rovers",
                 g(&self.epochs_sent),
+            ),
+            (
+                "cnrtk_vrs_epochs_skipped_total",
+                "rover epochs not served because the rover's socket had not taken the epoch before",
+                g(&self.epochs_skipped),
             ),
             (
                 "cnrtk_vrs_synthesis_errors_total",
@@ -275,12 +286,9 @@ impl VrsBook {
             "# HELP {name} vrs rovers being served, per network\n# TYPE {name} gauge"
         );
         let mut per_net: BTreeMap<String, u64> = BTreeMap::new();
-        if let Ok(m) = self.live.lock() {
-            for v in m.values() {
-                *per_net
-                    .entry(v.network.clone().unwrap_or_default())
-                    .or_insert(0) += 1;
-            }
+        for slot in self.slots() {
+            let network = lock(&slot.state).network.clone().unwrap_or_default();
+            *per_net.entry(network).or_insert(0) += 1;
         }
         for (n, c) in per_net {
             let _ = writeln!(out, "{name}{{network=\"{}\"}} {c}", label(&n));
@@ -301,9 +309,7 @@ struct Registered<'a> {
 
 impl Drop for Registered<'_> {
     fn drop(&mut self) {
-        if let Ok(mut m) = self.book.live.lock() {
-            m.remove(&self.id);
-        }
+        lock(&self.book.live).remove(&self.id);
     }
 }
 
@@ -491,6 +497,473 @@ impl End {
     }
 }
 
+/// An epoch the rover's socket did not take whole: the session's task
+/// writes the rest, and the epoch server skips the rover meanwhile.
+#[derive(Debug)]
+struct Behind {
+    rest: Vec<u8>,
+    /// When its epoch was published (the lag limit counts from there).
+    processed_at: Instant,
+}
+
+/// The virtual station of one session, as the epoch server keeps it.
+#[derive(Debug)]
+struct SlotState {
+    /// The rover's GGA lines as they come, and the latest position (ECEF).
+    gga: GgaLines,
+    latest: [f64; 3],
+    /// When the socket was last read.
+    last_read: Instant,
+    generator: VrsGenerator,
+    selector: NetworkSelector,
+    network: Option<String>,
+    station_id: u16,
+    virtual_pos: [f64; 3],
+    pinned: Option<String>,
+    last_arp: Option<Instant>,
+    galileo: bool,
+    /// The last epoch served (`Published::seq`).
+    last_seq: Option<u64>,
+    frames: Vec<u8>,
+    chunk: Vec<u8>,
+    behind: Option<Behind>,
+    end: Option<End>,
+    switches: u64,
+    new_stations: u64,
+    epochs: u64,
+}
+
+/// One `vrs` rover session as the epoch server sees it: its socket (shared
+/// with the session's task, which reads the GGA lines and finishes what
+/// the socket did not take at once), its latest position and its virtual
+/// station.
+#[derive(Debug)]
+pub(crate) struct VrsSlot {
+    /// Non-blocking, and no longer registered with the runtime: nothing
+    /// wakes for the rover's GGA lines, the epoch server reads them.
+    stream: std::net::TcpStream,
+    v2: bool,
+    user: String,
+    mount: String,
+    peer: SocketAddr,
+    plan: VrsPlan,
+    max_lag: Duration,
+    span: tracing::Span,
+    info: Arc<SessionInfo>,
+    state: Mutex<SlotState>,
+    /// Woken when the slot has bytes left for the session's task, or ended.
+    wake: Notify,
+}
+
+/// What one worker thread counted over one epoch's rovers.
+#[derive(Debug, Default)]
+struct Tally {
+    epochs: u64,
+    bytes: u64,
+    delays: Vec<Duration>,
+}
+
+impl Tally {
+    fn flush(self, book: &VrsBook, metrics: &Metrics) {
+        book.epochs_sent.fetch_add(self.epochs, Ordering::Relaxed);
+        metrics
+            .rover_bytes_sent
+            .fetch_add(self.bytes, Ordering::Relaxed);
+        book.delay.observe_all(&self.delays);
+    }
+}
+
+/// What every rover of one epoch shares.
+struct EpochCtx<'a> {
+    engine: &'a EngineService,
+    metrics: &'a Metrics,
+    p: &'a Published,
+    pins: BTreeMap<String, String>,
+    max_age_s: f64,
+}
+
+impl<'a> EpochCtx<'a> {
+    fn new(engine: &'a EngineService, metrics: &'a Metrics, p: &'a Published) -> EpochCtx<'a> {
+        EpochCtx {
+            engine,
+            metrics,
+            p,
+            pins: engine.pins(),
+            max_age_s: engine.serve.interp.max_age_s,
+        }
+    }
+}
+
+impl VrsSlot {
+    /// Ends the session (the epoch server skips it from now on) and wakes
+    /// its task.
+    fn end(&self, st: &mut SlotState, end: End) {
+        if st.end.is_none() {
+            st.end = Some(end);
+        }
+        self.wake.notify_one();
+    }
+
+    /// Why the session was ended by the server, if it was.
+    fn ended(&self) -> Option<End> {
+        lock(&self.state).end
+    }
+
+    /// Serves epoch `ctx.p` to this rover: chooses its network, makes and
+    /// encodes the virtual epoch, and writes it with one non-blocking write
+    /// (what the socket does not take is left to the session's task).
+    fn serve_epoch(&self, ctx: &EpochCtx<'_>, tally: &mut Tally) {
+        let mut guard = lock(&self.state);
+        let st = &mut *guard;
+        let p = ctx.p;
+        let book = &ctx.engine.vrs;
+        if st.end.is_some() || st.last_seq == Some(p.seq) {
+            return;
+        }
+        if let Err(e) = self.read_gga(st, ctx.metrics) {
+            self.end(st, e);
+            return;
+        }
+        let latest = st.latest;
+        if let Some(b) = &st.behind {
+            if b.processed_at.elapsed() > self.max_lag {
+                self.end(st, End::Lagging);
+            } else {
+                inc(&book.epochs_skipped);
+            }
+            return;
+        }
+        st.last_seq = Some(p.seq);
+        let now = Instant::now();
+        let engine = ctx.engine;
+        let plan = &self.plan;
+        let span = &self.span;
+        // The network of this epoch: the pin, else the coverage.
+        let pinned = ctx
+            .pins
+            .get(&self.user)
+            .filter(|n| plan.networks.is_empty() || plan.networks.contains(n))
+            .filter(|n| p.snapshot.networks.contains_key(*n))
+            .cloned();
+        let target = match &pinned {
+            Some(n) => {
+                st.selector.set_current(n, now);
+                n.clone()
+            }
+            None => match st
+                .selector
+                .update(&p.coverage.distances_m(latest, &plan.networks), now)
+            {
+                Selection::Network { id, .. } => id,
+                // No network position known yet: nothing to serve.
+                Selection::OutsideCoverage { nearest_m: None } => return,
+                Selection::OutsideCoverage { nearest_m } => {
+                    inc(&book.out_of_coverage);
+                    span.in_scope(|| {
+                        warn!(
+                            nearest_km = nearest_m.map(|d| d / 1000.0),
+                            "vrs rover closed: position outside coverage"
+                        )
+                    });
+                    self.end(st, End::OutsideCoverage);
+                    return;
+                }
+            },
+        };
+        // A network whose master is down cannot be served: fall back to
+        // the nearest network of the mount whose master is up (a new
+        // station, as continuity cannot be kept), and say so.
+        let target = if pinned.is_none() && !master_fresh(&p.snapshot, &target, ctx.max_age_s) {
+            let alt = p
+                .coverage
+                .distances_m(latest, &plan.networks)
+                .into_iter()
+                .filter(|(id, d)| {
+                    *id != target
+                        && *d <= engine.serve.max_distance_m
+                        && master_fresh(&p.snapshot, id, ctx.max_age_s)
+                })
+                .min_by(|a, b| a.1.total_cmp(&b.1).then_with(|| a.0.cmp(&b.0)));
+            match alt {
+                Some((alt, _)) => {
+                    if st.network.as_deref() != Some(alt.as_str()) {
+                        inc(&book.master_fallbacks);
+                        span.in_scope(|| warn!(network = %target, fallback = %alt, "vrs rover: master of its network is down, serving the nearest network with a master"));
+                    }
+                    st.selector.set_current(&alt, now);
+                    alt
+                }
+                None => target,
+            }
+        } else {
+            target
+        };
+        let mut new_station = st.last_arp.is_none();
+        if let Some(from) = st.network.as_deref().filter(|f| *f != target) {
+            if continuity_kept(&p.snapshot, from, &target, ctx.max_age_s) {
+                inc(&book.switches_kept);
+                span.in_scope(|| info!(from, network = %target, station_id = st.station_id, "vrs rover changed network, station kept (common level)"));
+            } else {
+                inc(&book.switches_new_station);
+                let old = st.station_id;
+                st.station_id = engine.next_station_id();
+                st.generator =
+                    VrsGenerator::new(st.virtual_pos, vrs_options(engine, st.station_id));
+                new_station = true;
+                span.in_scope(|| info!(from, network = %target, old_station_id = old, station_id = st.station_id, "vrs rover changed network, new station (level continuity not available)"));
+            }
+            st.switches += 1;
+            st.new_stations += u64::from(new_station);
+        }
+        if st.network.as_deref() != Some(target.as_str()) {
+            *lock(&self.info.station) = Some(target.clone());
+            st.network = Some(target.clone());
+        }
+        st.pinned = pinned;
+        let epoch =
+            match st
+                .generator
+                .epoch_with(&p.snapshot, &target, latest, &p.store, &p.geometry)
+            {
+                Ok(e) => e,
+                Err(e) => {
+                    inc(&book.synthesis_errors);
+                    debug!(network = %target, error = %e, "no virtual epoch");
+                    return;
+                }
+            };
+        st.frames.clear();
+        let has_gal = epoch.sats.iter().any(|s| s.sat.system == System::Galileo);
+        let arp_due = st
+            .last_arp
+            .is_none_or(|t| now.duration_since(t) >= plan.arp_interval);
+        if new_station || arp_due || has_gal != st.galileo {
+            st.galileo = has_gal;
+            let frames = station_frames(st.station_id, st.virtual_pos, st.galileo);
+            st.frames.extend_from_slice(&frames);
+            st.last_arp = Some(now);
+        }
+        let errors = encode_epoch(&epoch, plan.format, &mut st.frames);
+        if errors > 0 {
+            book.encode_errors
+                .fetch_add(u64::from(errors), Ordering::Relaxed);
+        }
+        if st.frames.is_empty() {
+            return;
+        }
+        if p.processed_at.elapsed() > self.max_lag {
+            inc(&book.lag_disconnects);
+            Metrics::inc(&ctx.metrics.rover_lag_disconnects);
+            self.end(st, End::Lagging);
+            return;
+        }
+        let bytes: &[u8] = if self.v2 {
+            st.chunk.clear();
+            cnrtk_proto::chunked::encode_chunk(&st.frames, &mut st.chunk);
+            &st.chunk
+        } else {
+            &st.frames
+        };
+        let sent = match (&self.stream).write(bytes) {
+            Ok(n) => n,
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => 0,
+            Err(_) => {
+                self.end(st, End::RoverClosed);
+                return;
+            }
+        };
+        self.info.bytes.fetch_add(sent as u64, Ordering::Relaxed);
+        tally.bytes += sent as u64;
+        if sent == bytes.len() {
+            st.epochs += 1;
+            tally.epochs += 1;
+            tally.delays.push(p.processed_at.elapsed());
+        } else {
+            st.behind = Some(Behind {
+                rest: bytes[sent..].to_vec(),
+                processed_at: p.processed_at,
+            });
+            self.wake.notify_one();
+        }
+    }
+
+    /// Takes the GGA lines the rover sent since the last epoch (non-blocking
+    /// reads, at most [`GGA_READ_MAX`] bytes an epoch: a rover that sends
+    /// more is slowed by TCP, never read without end). Rover sessions read
+    /// here rather than in their tasks, so no task is woken per GGA line.
+    fn read_gga(&self, st: &mut SlotState, metrics: &Metrics) -> Result<(), End> {
+        let mut buf = [0u8; 1024];
+        let mut taken = 0;
+        st.last_read = Instant::now();
+        while taken < GGA_READ_MAX {
+            match (&self.stream).read(&mut buf) {
+                Ok(0) => return Err(End::RoverClosed),
+                Ok(n) => {
+                    taken += n;
+                    if let Some(p) = st.gga.push(&buf[..n], metrics) {
+                        st.latest = p;
+                    }
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(_) => return Err(End::RoverClosed),
+            }
+        }
+        Ok(())
+    }
+
+    /// Writes what the socket did not take of an epoch (the session's
+    /// task), within the lag limit and never past a kick.
+    async fn finish_behind(
+        &self,
+        book: &VrsBook,
+        metrics: &Metrics,
+        kick: &tokio_util::sync::CancellationToken,
+    ) -> Result<(), End> {
+        let (rest, processed_at) = match &lock(&self.state).behind {
+            Some(b) => (b.rest.clone(), b.processed_at),
+            None => return Ok(()),
+        };
+        let age = processed_at.elapsed();
+        let lagging = || {
+            inc(&book.lag_disconnects);
+            Metrics::inc(&metrics.rover_lag_disconnects);
+            End::Lagging
+        };
+        if age > self.max_lag {
+            return Err(lagging());
+        }
+        tokio::select! {
+            biased;
+            _ = kick.cancelled() => return Err(End::Kicked),
+            r = tokio::time::timeout(self.max_lag - age, write_all_polled(&self.stream, &rest)) => match r {
+                Ok(Ok(())) => {}
+                Ok(Err(_)) => return Err(End::RoverClosed),
+                Err(_) => return Err(lagging()),
+            },
+        }
+        let mut st = lock(&self.state);
+        st.behind = None;
+        st.epochs += 1;
+        drop(st);
+        self.info
+            .bytes
+            .fetch_add(rest.len() as u64, Ordering::Relaxed);
+        Tally {
+            epochs: 1,
+            bytes: rest.len() as u64,
+            delays: vec![processed_at.elapsed()],
+        }
+        .flush(book, metrics);
+        Ok(())
+    }
+}
+
+/// How often a session's task reads the rover's GGA lines itself while the
+/// epoch server has not (no epochs published).
+const IDLE_READ: Duration = Duration::from_secs(5);
+
+/// Bytes of GGA lines read from one rover per epoch at most.
+const GGA_READ_MAX: usize = 8192;
+
+/// Rovers per chunk a worker thread takes at a time.
+const SERVE_CHUNK: usize = 32;
+
+impl VrsBook {
+    /// Serves one published epoch to every live `vrs` rover, spread over
+    /// `threads` threads (the epoch server).
+    fn serve_all(&self, engine: &EngineService, metrics: &Metrics, p: &Published, threads: usize) {
+        let slots = self.slots();
+        let ctx = EpochCtx::new(engine, metrics, p);
+        let tallies = crate::fanout::for_each(&slots, threads, SERVE_CHUNK, |slot, tally| {
+            slot.serve_epoch(&ctx, tally)
+        });
+        for t in tallies {
+            t.flush(self, metrics);
+        }
+    }
+
+    /// Tells every live session that the engine stopped.
+    fn engine_stopped(&self) {
+        for slot in self.slots() {
+            let mut st = lock(&slot.state);
+            slot.end(&mut st, End::EngineStopped);
+        }
+    }
+}
+
+/// The newest published epoch for the epoch server, latest wins.
+#[derive(Debug, Default)]
+pub struct EpochSignal {
+    inbox: Mutex<(Option<Arc<Published>>, bool)>,
+    ready: Condvar,
+}
+
+impl EpochSignal {
+    /// Hands a newly published epoch to the server (replacing one it has
+    /// not started yet).
+    pub fn offer(&self, p: Arc<Published>) {
+        lock(&self.inbox).0 = Some(p);
+        self.ready.notify_one();
+    }
+
+    /// The engine thread stopped: no more epochs.
+    pub fn stop(&self) {
+        lock(&self.inbox).1 = true;
+        self.ready.notify_one();
+    }
+
+    /// Waits for the next epoch; `None` once stopped.
+    fn wait(&self) -> Option<Arc<Published>> {
+        let mut inbox = lock(&self.inbox);
+        loop {
+            if let Some(p) = inbox.0.take() {
+                return Some(p);
+            }
+            if inbox.1 {
+                return None;
+            }
+            inbox = self.ready.wait(inbox).unwrap_or_else(|e| e.into_inner());
+        }
+    }
+}
+
+/// Stops an [`EpochSignal`] when dropped (held by the engine thread).
+#[derive(Debug)]
+pub struct StopOnDrop(pub Arc<EpochSignal>);
+
+impl Drop for StopOnDrop {
+    fn drop(&mut self) {
+        self.0.stop();
+    }
+}
+
+/// Starts the epoch server of the `vrs` mounts: an OS thread that serves
+/// every published epoch to all live rovers at once (with helper threads
+/// for the other cores), so no rover's task is woken per epoch. It ends
+/// when the engine thread does, and then ends every live session.
+pub(crate) fn spawn_server(
+    engine: &Arc<EngineService>,
+    signal: Arc<EpochSignal>,
+    metrics: Arc<Metrics>,
+) -> std::io::Result<()> {
+    let weak = Arc::downgrade(engine);
+    let threads = crate::fanout::default_threads();
+    std::thread::Builder::new()
+        .name("cnrtk-vrs".to_string())
+        .spawn(move || {
+            while let Some(p) = signal.wait() {
+                let Some(engine) = weak.upgrade() else { return };
+                engine.vrs.serve_all(&engine, &metrics, &p, threads);
+            }
+            if let Some(engine) = weak.upgrade() {
+                engine.vrs.engine_stopped();
+            }
+            debug!("vrs epoch server stopped");
+        })
+        .map(|_| ())
+}
+
 /// Serves one rover of a `vrs` mount (after authentication) until it goes.
 #[allow(clippy::too_many_arguments)]
 pub(crate) async fn serve(
@@ -578,7 +1051,6 @@ pub(crate) async fn serve(
     });
     let info = guard.info.clone();
     let kick = info.kick.clone();
-    let (mut rd, mut wr) = stream.split();
     let mut buf = [0u8; 512];
 
     // The first GGA gives the virtual position.
@@ -588,7 +1060,7 @@ pub(crate) async fn serve(
         tokio::select! {
             _ = kick.cancelled() => end = Some(End::Kicked),
             _ = tokio::time::sleep_until(deadline) => end = Some(End::NoGga),
-            r = rd.read(&mut buf) => match r {
+            r = stream.read(&mut buf) => match r {
                 Ok(0) | Err(_) => end = Some(End::RoverClosed),
                 Ok(n) => pos = gga.push(&buf[..n], &metrics),
             },
@@ -607,7 +1079,7 @@ pub(crate) async fn serve(
                     )
                 });
             }
-            finish(&mut wr, v2, e, &info, &span).await;
+            finish(stream, v2, e, &info, &span).await;
             return;
         }
     };
@@ -619,34 +1091,16 @@ pub(crate) async fn serve(
                 "vrs rover closed: position outside coverage"
             )
         });
-        finish(&mut wr, v2, End::OutsideCoverage, &info, &span).await;
+        finish(stream, v2, End::OutsideCoverage, &info, &span).await;
         return;
     }
     let virtual_pos = snap(first, plan.snap_m);
-    let mut station_id = engine.next_station_id();
-    let mut generator = VrsGenerator::new(virtual_pos, vrs_options(&engine, station_id));
-    let session_id = book.next_id.fetch_add(1, Ordering::Relaxed);
-    if let Ok(mut m) = book.live.lock() {
-        m.insert(
-            session_id,
-            RoverView {
-                user: user.clone(),
-                mount: mount.clone(),
-                peer,
-                network: None,
-                station_id,
-                virtual_pos_ecef_m: virtual_pos,
-                pinned: None,
-                switches: 0,
-                new_stations: 0,
-                epochs: 0,
-            },
-        );
-    }
-    let _registered = Registered {
-        book,
-        id: session_id,
-    };
+    let station_id = engine.next_station_id();
+    let selector = NetworkSelector::new(
+        plan.switch_margin_m,
+        plan.dwell,
+        engine.serve.max_distance_m,
+    );
     {
         let g = ecef_to_geodetic(virtual_pos);
         span.in_scope(|| {
@@ -659,213 +1113,159 @@ pub(crate) async fn serve(
             )
         });
     }
-    let mut selector = NetworkSelector::new(
-        plan.switch_margin_m,
-        plan.dwell,
-        engine.serve.max_distance_m,
-    );
-    let max_age_s = engine.serve.interp.max_age_s;
-    let max_lag = limits.rover_max_lag;
-    let mut network: Option<String> = None;
-    let mut latest = first;
-    let mut last_arp: Option<Instant> = None;
-    let mut galileo = false;
-    let mut rx = engine.subscribe();
-    // An epoch published before the rover came is served at once.
-    rx.mark_changed();
-    let mut frames: Vec<u8> = Vec::with_capacity(4096);
-    let mut chunk: Vec<u8> = Vec::new();
-    let end = 'session: loop {
+    // From here on the socket is not the runtime's: nothing wakes for the
+    // rover's GGA lines (the epoch server reads them before each epoch).
+    let stream = match stream.into_std() {
+        Ok(s) => s,
+        Err(e) => {
+            span.in_scope(|| warn!(error = %e, "vrs rover closed: socket unusable"));
+            return;
+        }
+    };
+    let slot = Arc::new(VrsSlot {
+        stream,
+        v2,
+        user,
+        mount,
+        peer,
+        plan,
+        max_lag: limits.rover_max_lag,
+        span: span.clone(),
+        info: info.clone(),
+        state: Mutex::new(SlotState {
+            gga,
+            latest: first,
+            last_read: Instant::now(),
+            generator: VrsGenerator::new(virtual_pos, vrs_options(&engine, station_id)),
+            selector,
+            network: None,
+            station_id,
+            virtual_pos,
+            pinned: None,
+            last_arp: None,
+            galileo: false,
+            last_seq: None,
+            frames: Vec::with_capacity(1024),
+            chunk: Vec::new(),
+            behind: None,
+            end: None,
+            switches: 0,
+            new_stations: 0,
+            epochs: 0,
+        }),
+        wake: Notify::new(),
+    });
+    let session_id = book.next_id.fetch_add(1, Ordering::Relaxed);
+    lock(&book.live).insert(session_id, slot.clone());
+    let _registered = Registered {
+        book,
+        id: session_id,
+    };
+    // An epoch published before the rover came is served at once; the
+    // epoch server serves the ones after.
+    if let Some(p) = engine.latest() {
+        let ctx = EpochCtx::new(&engine, &metrics, &p);
+        let mut tally = Tally::default();
+        slot.serve_epoch(&ctx, &mut tally);
+        tally.flush(book, &metrics);
+    }
+    // The epoch server reads the rover's GGA lines before each epoch; while
+    // no epoch comes, this task reads them every IDLE_READ (so a rover that
+    // left is noticed then).
+    let mut idle = tokio::time::interval_at(tokio::time::Instant::now() + IDLE_READ, IDLE_READ);
+    idle.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let end = loop {
         tokio::select! {
             biased;
             _ = kick.cancelled() => break End::Kicked,
-            r = rx.changed() => {
-                if r.is_err() {
-                    break End::EngineStopped;
+            _ = slot.wake.notified() => {
+                if let Some(e) = slot.ended() {
+                    break e;
                 }
-                let Some(p) = rx.borrow_and_update().clone() else { continue };
-                let now = Instant::now();
-                // The network of this epoch: the pin, else the coverage.
-                let pinned = engine
-                    .pinned(&user)
-                    .filter(|n| plan.networks.is_empty() || plan.networks.contains(n))
-                    .filter(|n| p.snapshot.networks.contains_key(n));
-                let target = match &pinned {
-                    Some(n) => {
-                        selector.set_current(n, now);
-                        n.clone()
-                    }
-                    None => match selector.update(&p.coverage.distances_m(latest, &plan.networks), now) {
-                        Selection::Network { id, .. } => id,
-                        // No network position known yet: nothing to serve.
-                        Selection::OutsideCoverage { nearest_m: None } => continue,
-                        Selection::OutsideCoverage { nearest_m } => {
-                            inc(&book.out_of_coverage);
-                            span.in_scope(|| warn!(nearest_km = nearest_m.map(|d| d / 1000.0), "vrs rover closed: position outside coverage"));
-                            break End::OutsideCoverage;
-                        }
-                    },
-                };
-                // A network whose master is down cannot be served: fall back
-                // to the nearest network of the mount whose master is up (a
-                // new station, as continuity cannot be kept), and say so.
-                let target = if pinned.is_none() && !master_fresh(&p.snapshot, &target, max_age_s) {
-                    let alt = p
-                        .coverage
-                        .distances_m(latest, &plan.networks)
-                        .into_iter()
-                        .filter(|(id, d)| {
-                            *id != target
-                                && *d <= engine.serve.max_distance_m
-                                && master_fresh(&p.snapshot, id, max_age_s)
-                        })
-                        .min_by(|a, b| a.1.total_cmp(&b.1).then_with(|| a.0.cmp(&b.0)));
-                    match alt {
-                        Some((alt, _)) => {
-                            if network.as_deref() != Some(alt.as_str()) {
-                                inc(&book.master_fallbacks);
-                                span.in_scope(|| warn!(network = %target, fallback = %alt, "vrs rover: master of its network is down, serving the nearest network with a master"));
-                            }
-                            selector.set_current(&alt, now);
-                            alt
-                        }
-                        None => target,
-                    }
-                } else {
-                    target
-                };
-                let mut new_station = last_arp.is_none();
-                if let Some(from) = network.as_deref().filter(|f| *f != target) {
-                    if continuity_kept(&p.snapshot, from, &target, max_age_s) {
-                        inc(&book.switches_kept);
-                        span.in_scope(|| info!(from, network = %target, station_id, "vrs rover changed network, station kept (common level)"));
-                    } else {
-                        inc(&book.switches_new_station);
-                        let old = station_id;
-                        station_id = engine.next_station_id();
-                        generator = VrsGenerator::new(virtual_pos, vrs_options(&engine, station_id));
-                        new_station = true;
-                        span.in_scope(|| info!(from, network = %target, old_station_id = old, station_id, "vrs rover changed network, new station (level continuity not available)"));
-                    }
-                    book.update(session_id, |v| {
-                        v.switches += 1;
-                        v.new_stations += u64::from(new_station);
-                    });
+                if let Err(e) = slot.finish_behind(book, &metrics, &kick).await {
+                    break e;
                 }
-                if network.as_deref() != Some(target.as_str()) {
-                    if let Ok(mut s) = info.station.lock() {
-                        *s = Some(target.clone());
-                    }
-                    book.update(session_id, |v| {
-                        v.network = Some(target.clone());
-                        v.station_id = station_id;
-                    });
-                    network = Some(target.clone());
-                }
-                book.update(session_id, |v| v.pinned = pinned.clone());
-                let epoch = match generator.epoch_with(&p.snapshot, &target, latest, &p.store, &p.geometry) {
-                    Ok(e) => e,
-                    Err(e) => {
-                        inc(&book.synthesis_errors);
-                        debug!(network = %target, error = %e, "no virtual epoch");
-                        continue;
-                    }
-                };
-                frames.clear();
-                let has_gal = epoch.sats.iter().any(|s| s.sat.system == System::Galileo);
-                let arp_due = last_arp.is_none_or(|t| now.duration_since(t) >= plan.arp_interval);
-                if new_station || arp_due || has_gal != galileo {
-                    galileo = has_gal;
-                    frames.extend_from_slice(&station_frames(station_id, virtual_pos, galileo));
-                    last_arp = Some(now);
-                }
-                let errors = encode_epoch(&epoch, plan.format, &mut frames);
-                if errors > 0 {
-                    book.encode_errors.fetch_add(u64::from(errors), Ordering::Relaxed);
-                }
-                if frames.is_empty() {
-                    continue;
-                }
-                let bytes: &[u8] = if v2 {
-                    chunk.clear();
-                    cnrtk_proto::chunked::encode_chunk(&frames, &mut chunk);
-                    &chunk
-                } else {
-                    &frames
-                };
-                match write_epoch(&mut wr, bytes, &p, max_lag, &kick).await {
-                    Ok(()) => {}
-                    Err(e) => {
-                        if e == End::Lagging {
-                            inc(&book.lag_disconnects);
-                            Metrics::inc(&metrics.rover_lag_disconnects);
-                        }
-                        break 'session e;
-                    }
-                }
-                book.observe_delay(p.processed_at.elapsed());
-                inc(&book.epochs_sent);
-                book.update(session_id, |v| v.epochs += 1);
-                info.bytes.fetch_add(bytes.len() as u64, Ordering::Relaxed);
-                metrics.rover_bytes_sent.fetch_add(bytes.len() as u64, Ordering::Relaxed);
             }
-            r = rd.read(&mut buf) => match r {
-                Ok(0) | Err(_) => break End::RoverClosed,
-                Ok(n) => {
-                    if let Some(p) = gga.push(&buf[..n], &metrics) {
-                        latest = p;
+            _ = idle.tick() => {
+                let mut st = lock(&slot.state);
+                if st.end.is_none() && st.last_read.elapsed() >= IDLE_READ {
+                    if let Err(e) = slot.read_gga(&mut st, &metrics) {
+                        break e;
                     }
                 }
-            },
+            }
         }
     };
-    finish(&mut wr, v2, end, &info, &span).await;
+    {
+        // The server skips the slot from now on.
+        let mut st = lock(&slot.state);
+        if st.end.is_none() {
+            st.end = Some(end);
+        }
+    }
+    drop(_registered);
+    finish_std(&slot.stream, v2, end, &info, &span).await;
     drop(guard);
 }
 
-/// Writes one epoch: at once if the socket takes it, else waiting at most
-/// until the epoch is `max_lag` old (never past a kick).
-async fn write_epoch(
-    wr: &mut tokio::net::tcp::WriteHalf<'_>,
-    bytes: &[u8],
-    p: &Published,
-    max_lag: Duration,
-    kick: &tokio_util::sync::CancellationToken,
-) -> Result<(), End> {
-    let age = p.processed_at.elapsed();
-    if age > max_lag {
-        return Err(End::Lagging);
+/// How often a write to a rover's socket that was full is retried.
+const WRITE_RETRY: Duration = Duration::from_millis(5);
+
+/// Writes all of `bytes` to a non-blocking socket that is not registered
+/// with the runtime, retrying every [`WRITE_RETRY`] while it is full (the
+/// slow path of a rover that fell behind; the caller bounds the time).
+async fn write_all_polled(stream: &std::net::TcpStream, mut bytes: &[u8]) -> std::io::Result<()> {
+    while !bytes.is_empty() {
+        match (&*stream).write(bytes) {
+            Ok(0) => return Err(std::io::ErrorKind::WriteZero.into()),
+            Ok(n) => bytes = &bytes[n..],
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                tokio::time::sleep(WRITE_RETRY).await
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
     }
-    let sent = match wr.try_write(bytes) {
-        Ok(n) => n,
-        Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => 0,
-        Err(_) => return Err(End::RoverClosed),
-    };
-    if sent == bytes.len() {
-        return Ok(());
-    }
-    tokio::select! {
-        biased;
-        _ = kick.cancelled() => Err(End::Kicked),
-        r = tokio::time::timeout(max_lag - age, wr.write_all(&bytes[sent..])) => match r {
-            Ok(Ok(())) => Ok(()),
-            Ok(Err(_)) => Err(End::RoverClosed),
-            Err(_) => Err(End::Lagging),
-        },
-    }
+    Ok(())
 }
 
+/// Ends a session that had not started its virtual station yet.
 async fn finish(
-    wr: &mut tokio::net::tcp::WriteHalf<'_>,
+    mut stream: TcpStream,
     v2: bool,
     end: End,
     info: &SessionInfo,
     span: &tracing::Span,
 ) {
     if v2 && end != End::RoverClosed {
-        let _ = tokio::time::timeout(Duration::from_millis(500), wr.write_all(b"0\r\n\r\n")).await;
+        let _ =
+            tokio::time::timeout(Duration::from_millis(500), stream.write_all(b"0\r\n\r\n")).await;
     }
-    let _ = tokio::time::timeout(Duration::from_millis(500), wr.shutdown()).await;
+    let _ = tokio::time::timeout(Duration::from_millis(500), stream.shutdown()).await;
+    log_end(end, info, span);
+}
+
+/// Ends a served session: the last chunk of an NTRIP 2.0 stream, then the
+/// socket's write side.
+async fn finish_std(
+    stream: &std::net::TcpStream,
+    v2: bool,
+    end: End,
+    info: &SessionInfo,
+    span: &tracing::Span,
+) {
+    if v2 && end != End::RoverClosed {
+        let _ = tokio::time::timeout(
+            Duration::from_millis(500),
+            write_all_polled(stream, b"0\r\n\r\n"),
+        )
+        .await;
+    }
+    let _ = stream.shutdown(std::net::Shutdown::Write);
+    log_end(end, info, span);
+}
+
+fn log_end(end: End, info: &SessionInfo, span: &tracing::Span) {
     span.in_scope(|| {
         info!(
             reason = end.reason(),
