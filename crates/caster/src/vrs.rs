@@ -604,6 +604,16 @@ impl VrsSlot {
         self.wake.notify_one();
     }
 
+    /// Ends the session as lagging, counted once whichever side (the epoch
+    /// server or the session's task) finds it first.
+    fn end_lagging(&self, st: &mut SlotState, book: &VrsBook, metrics: &Metrics) {
+        if st.end.is_none() {
+            inc(&book.lag_disconnects);
+            Metrics::inc(&metrics.rover_lag_disconnects);
+        }
+        self.end(st, End::Lagging);
+    }
+
     /// Why the session was ended by the server, if it was.
     fn ended(&self) -> Option<End> {
         lock(&self.state).end
@@ -627,7 +637,7 @@ impl VrsSlot {
         let latest = st.latest;
         if let Some(b) = &st.behind {
             if b.processed_at.elapsed() > self.max_lag {
-                self.end(st, End::Lagging);
+                self.end_lagging(st, book, ctx.metrics);
             } else {
                 inc(&book.epochs_skipped);
             }
@@ -752,9 +762,7 @@ impl VrsSlot {
             return;
         }
         if p.processed_at.elapsed() > self.max_lag {
-            inc(&book.lag_disconnects);
-            Metrics::inc(&ctx.metrics.rover_lag_disconnects);
-            self.end(st, End::Lagging);
+            self.end_lagging(st, book, ctx.metrics);
             return;
         }
         let bytes: &[u8] = if self.v2 {
@@ -826,8 +834,7 @@ impl VrsSlot {
         };
         let age = processed_at.elapsed();
         let lagging = || {
-            inc(&book.lag_disconnects);
-            Metrics::inc(&metrics.rover_lag_disconnects);
+            self.end_lagging(&mut lock(&self.state), book, metrics);
             End::Lagging
         };
         if age > self.max_lag {
