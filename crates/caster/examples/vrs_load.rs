@@ -11,8 +11,14 @@
 //! shared per-epoch work, the time one core needs for all N rovers of an
 //! epoch (p50/p99 over the epochs) and the resident memory added per
 //! rover. This is the CPU part of the load; sockets are not involved.
-//! `--unshared` measures the old path (`VrsGenerator::epoch`, everything
-//! per rover) instead.
+//! The path measured is the fastest: `VrsGenerator::epoch_into` with one
+//! `VrsBuffers` for all rovers and `msm_encode::encode_msm_into` appending
+//! to one reused buffer (no allocation per rover-epoch in the steady
+//! state). `--with` measures `VrsGenerator::epoch_with` and the caster's
+//! `encode_epoch` instead, `--unshared` the old path (`VrsGenerator::epoch`,
+//! everything per rover). `--digest` adds an FNV-1a digest of every byte
+//! served (to compare paths; it costs some CPU), `--dump=FILE` writes
+//! every rover-epoch's bytes (u32 LE length, bytes).
 //!
 //! `cargo run --release -p cnrtk-caster --example vrs_load -- [N]`
 
@@ -24,8 +30,11 @@ use cnrtk_engine::driver::EngineOptions;
 use cnrtk_engine::geometry::EpochGeometry;
 use cnrtk_engine::interp::InterpOptions;
 use cnrtk_engine::snapshot::{LevelStatus, Snapshot};
-use cnrtk_engine::vrs::{VrsGenerator, VrsOptions};
+use cnrtk_engine::vrs::{VrsBuffers, VrsGenerator, VrsOptions};
 use cnrtk_gnss::coord::{ecef_to_geodetic, enu_to_ecef};
+use cnrtk_gnss::{ObsEpoch, System};
+use cnrtk_proto::msm::MsmKind;
+use cnrtk_proto::msm_encode::{encode_msm_into, MsmEncodeOptions};
 use cnrtk_tools::pipeline::Recorded;
 
 fn rss_kib() -> u64 {
@@ -35,8 +44,58 @@ fn rss_kib() -> u64 {
         .map_or(0, |pages| pages * 4)
 }
 
+/// FNV-1a 64 offset basis and prime: a digest of every byte served, to
+/// check that a faster path gives the same output.
+const FNV_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
+const FNV_PRIME: u64 = 0x0000_0100_0000_01b3;
+
+fn fnv1a(mut h: u64, bytes: &[u8]) -> u64 {
+    for &b in bytes {
+        h = (h ^ u64::from(b)).wrapping_mul(FNV_PRIME);
+    }
+    h
+}
+
+/// The caster's `encode_epoch` (MSM of every system but GLONASS, the
+/// multiple-message bit on all but the last system) appending with
+/// `encode_msm_into`: the body proposed for `cnrtk_caster::vrs::encode_epoch`.
+fn encode_epoch_into(epoch: &ObsEpoch, kind: MsmKind, out: &mut Vec<u8>) -> u32 {
+    // The satellites are sorted by system: each system once, in order.
+    let systems = || {
+        let mut last = None;
+        epoch
+            .sats
+            .iter()
+            .map(|s| s.sat.system)
+            .filter(|s| *s != System::Glonass)
+            .filter(move |s| {
+                let new = last != Some(*s);
+                last = Some(*s);
+                new
+            })
+    };
+    let count = systems().count();
+    let mut errors = 0;
+    for (k, system) in systems().enumerate() {
+        let opts = MsmEncodeOptions {
+            more_systems_follow: k + 1 < count,
+            skip_unsupported_signals: true,
+            ..MsmEncodeOptions::default()
+        };
+        if encode_msm_into(epoch, system, kind, epoch.station_id, &opts, out).is_err() {
+            errors += 1;
+        }
+    }
+    errors
+}
+
 fn main() -> anyhow::Result<()> {
     let unshared = std::env::args().any(|a| a == "--unshared");
+    let with = std::env::args().any(|a| a == "--with");
+    let with_digest = std::env::args().any(|a| a == "--digest");
+    // `--dump=FILE`: every rover-epoch's bytes (u32 LE length, bytes).
+    let dump_path = std::env::args().find_map(|a| a.strip_prefix("--dump=").map(String::from));
+    let mut dump = dump_path.as_ref().map(|_| Vec::<u8>::new());
     let n: usize = std::env::args()
         .skip(1)
         .find(|a| !a.starts_with("--"))
@@ -84,11 +143,13 @@ fn main() -> anyhow::Result<()> {
         })
         .collect();
     let mut buf = Vec::with_capacity(4096);
+    let mut bufs = VrsBuffers::new();
     let mut per_epoch_s = Vec::new();
     let mut bytes = 0usize;
     let mut sats = 0usize;
     let mut shared_s = 0.0;
     let mut total = 0.0;
+    let mut digest = FNV_OFFSET;
     for (k, snap) in snaps.iter().enumerate() {
         let t_shared = Instant::now();
         let shared = EpochGeometry::new(snap, &store, &InterpOptions::default());
@@ -100,28 +161,49 @@ fn main() -> anyhow::Result<()> {
             if k % 10 == 0 {
                 buf.extend_from_slice(&station_frames(1, g.pos_ecef_m(), false));
             }
-            let epoch = if unshared {
-                g.epoch(snap, "N1", user, &store)
-            } else {
-                g.epoch_with(snap, "N1", user, &store, &shared)
-            };
-            if let Ok(epoch) = epoch {
+            if unshared || with {
+                let epoch = if unshared {
+                    g.epoch(snap, "N1", user, &store)
+                } else {
+                    g.epoch_with(snap, "N1", user, &store, &shared)
+                };
+                if let Ok(epoch) = epoch {
+                    sats += epoch.sats.len();
+                    encode_epoch(&epoch, MsmFormat::Msm7, &mut buf);
+                }
+            } else if let Ok(epoch) = g.epoch_into(snap, "N1", user, &store, &shared, &mut bufs) {
                 sats += epoch.sats.len();
-                encode_epoch(&epoch, MsmFormat::Msm7, &mut buf);
+                encode_epoch_into(epoch, MsmKind::Msm7, &mut buf);
             }
             bytes += buf.len();
+            if with_digest {
+                digest = fnv1a(digest, &buf);
+            }
+            if let Some(d) = dump.as_mut() {
+                d.extend_from_slice(&(buf.len() as u32).to_le_bytes());
+                d.extend_from_slice(&buf);
+            }
         }
         let dt = t0.elapsed().as_secs_f64();
         total += dt;
         per_epoch_s.push(dt);
     }
     let rss1 = rss_kib();
+    if let (Some(p), Some(d)) = (&dump_path, &dump) {
+        std::fs::write(p, d)?;
+    }
     per_epoch_s.sort_by(f64::total_cmp);
     let q = |p: f64| per_epoch_s[((per_epoch_s.len() - 1) as f64 * p).round() as usize];
     let rover_epochs = (n * snaps.len()) as f64;
     println!(
-        "{{\"rovers\":{n},\"shared\":{},\"epochs\":{},\"shared_ms_per_epoch\":{:.3},\"cpu_us_per_rover_epoch\":{:.2},\"epoch_all_rovers_p50_ms\":{:.1},\"epoch_all_rovers_p99_ms\":{:.1},\"bytes_per_rover_epoch\":{:.0},\"sats_per_rover_epoch\":{:.2},\"rss_kib_per_rover\":{:.2}}}",
-        !unshared,
+        "{{\"rovers\":{n},\"path\":\"{}\",\"epochs\":{},\"shared_ms_per_epoch\":{:.3},\"cpu_us_per_rover_epoch\":{:.2},\"epoch_all_rovers_p50_ms\":{:.1},\"epoch_all_rovers_p99_ms\":{:.1},\"bytes_per_rover_epoch\":{:.0},\"sats_per_rover_epoch\":{:.2},\"rss_kib_per_rover\":{:.2},\"output_fnv1a\":\"{digest:016x}\"}}",
+        if unshared {
+            "epoch"
+        } else if with {
+            "epoch_with"
+        } else {
+            "epoch_into"
+        },
         snaps.len(),
         shared_s / snaps.len() as f64 * 1e3,
         total / rover_epochs * 1e6,

@@ -12,16 +12,25 @@
 //! [`cnrtk_gnss::travel::geometry`] with the satellite position expanded
 //! about `t − τ₀`: `pos(t − τ) ≈ pos₀ − v₀·(τ − τ₀) + ½·a₀·(τ − τ₀)²`,
 //! rotated by `R3(ωe·τ)` (Sagnac, exactly as there), iterated until the
-//! range changes by less than 1 µm (two or three steps from τ₀). For
+//! next step would change the range by less than 1 µm (each step changes
+//! it by at most `|ρ̇|/c < 2·10⁻⁵` times the previous one: two steps from
+//! τ₀ within some 30 km of the reference, three farther). For
 //! receivers within a few hundred kilometres of the reference
 //! `|τ − τ₀| < 1 ms`, and the neglected jerk term is far below a
-//! micrometre; the clock is `b₀ − ḃ₀·(τ − τ₀)`.
+//! micrometre; the clock is `b₀ − ḃ₀·(τ − τ₀)`. The Sagnac rotation
+//! `R3(ωe·τ)` is expanded about the reference's `ωe·τ₀` (sine and cosine
+//! computed once per satellite): `|ωe·(τ − τ₀)| < 10⁻⁶ rad`, and the
+//! second-order expansion is exact to 10⁻¹⁹ there.
+//!
+//! A receiver's elevation is `asin(up · ρ̂)`, `up` its local vertical
+//! ([`SatLook::sin_elevation`]; the same angle as `atan2(u, √(e² + n²))`
+//! of the local east-north-up vector).
 
 use crate::interp::{InterpOptions, NetworkEpoch};
 use crate::snapshot::Snapshot;
 use crate::EngineError;
 use cnrtk_gnss::constants::{OMEGA_EARTH_RAD_S, SPEED_OF_LIGHT_M_S};
-use cnrtk_gnss::coord::{ecef_to_enu, norm, sub, Geodetic};
+use cnrtk_gnss::coord::{dot, ecef_to_enu, norm, sub, Geodetic};
 use cnrtk_gnss::ephemeris::store::EphemerisStore;
 use cnrtk_gnss::ephemeris::Ephemeris;
 use cnrtk_gnss::travel::geometry;
@@ -31,6 +40,10 @@ use std::collections::BTreeMap;
 /// Range change below which the light-time iteration stops, metres (as in
 /// [`cnrtk_gnss::travel`]).
 const CONVERGED_M: f64 = 1e-6;
+/// Bound of the light-time iteration's contraction: a step changes the
+/// range by at most `|ρ̇|/c` (< 1.6·10⁻⁵ for any navigation satellite)
+/// times the previous step.
+const STEP_SHRINK: f64 = 2e-5;
 /// Iteration limit.
 const MAX_ITER: usize = 10;
 /// Half step of the central difference giving the acceleration, seconds.
@@ -55,6 +68,9 @@ pub struct SatEpochState {
     acc0_m_s2: [f64; 3],
     clock_bias0_s: f64,
     clock_drift0: f64,
+    /// sin and cos of `ωe·τ₀`.
+    sin0: f64,
+    cos0: f64,
 }
 
 /// The signal path from a satellite to one receiver at the epoch.
@@ -81,11 +97,21 @@ impl SatLook {
         let [e, n, u] = ecef_to_enu(origin, self.los_m);
         u.atan2((e * e + n * n).sqrt())
     }
+
+    /// Sine of the elevation at the receiver whose local vertical (unit
+    /// vector, ECEF) is `up`.
+    pub fn sin_elevation(&self, up: [f64; 3]) -> f64 {
+        dot(up, self.los_m) / self.range_m
+    }
 }
 
-/// Rotates an ECEF vector by `angle_rad` about the z axis (R3).
-fn rotate_z(v: [f64; 3], angle_rad: f64) -> [f64; 3] {
-    let (s, c) = angle_rad.sin_cos();
+/// Largest `|ωe·(τ − τ₀)|` for which the rotation is expanded about
+/// `ωe·τ₀` rather than computed, radians.
+const EXPAND_MAX_RAD: f64 = 1e-5;
+
+/// Rotates an ECEF vector about the z axis (R3) by the angle whose sine
+/// and cosine are `s`, `c`.
+fn rotate_z_sc(v: [f64; 3], s: f64, c: f64) -> [f64; 3] {
     [c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2]]
 }
 
@@ -107,6 +133,7 @@ impl SatEpochState {
         let after = eph.state(t0.add_s(DIFF_HALF_STEP_S));
         let acc0_m_s2 = [0, 1, 2]
             .map(|k| (after.vel_ecef_m_s[k] - before.vel_ecef_m_s[k]) / (2.0 * DIFF_HALF_STEP_S));
+        let (sin0, cos0) = (OMEGA_EARTH_RAD_S * tau0_s).sin_cos();
         Some(SatEpochState {
             sat: eph.sat(),
             iode,
@@ -118,7 +145,21 @@ impl SatEpochState {
             acc0_m_s2,
             clock_bias0_s: s0.clock_bias_s,
             clock_drift0: s0.clock_drift,
+            sin0,
+            cos0,
         })
+    }
+
+    /// sin and cos of `ωe·τ`: expanded to second order about `ωe·τ₀`
+    /// (module doc), computed when τ is far from τ₀.
+    fn sagnac_sin_cos(&self, tau_s: f64) -> (f64, f64) {
+        let d = OMEGA_EARTH_RAD_S * (tau_s - self.tau0_s);
+        if d.abs() > EXPAND_MAX_RAD {
+            return (OMEGA_EARTH_RAD_S * tau_s).sin_cos();
+        }
+        let (s0, c0) = (self.sin0, self.cos0);
+        let h = 0.5 * d * d;
+        (s0 + c0 * d - s0 * h, c0 - s0 * d - c0 * h)
     }
 
     /// The path to a receiver at `rcv_ecef_m` at the epoch; `None` when
@@ -131,21 +172,23 @@ impl SatEpochState {
             let dt = self.tau0_s - tau_s;
             let raw = [0, 1, 2]
                 .map(|k| self.pos0_m[k] + dt * (self.vel0_m_s[k] + 0.5 * dt * self.acc0_m_s2[k]));
-            let angle = OMEGA_EARTH_RAD_S * tau_s;
-            let pos = rotate_z(raw, angle);
+            let (sin, cos) = self.sagnac_sin_cos(tau_s);
+            let pos = rotate_z_sc(raw, sin, cos);
             let d = sub(pos, rcv_ecef_m);
             let new_range = norm(d);
             if !new_range.is_finite() {
                 return None;
             }
-            let done = (new_range - range_m).abs() < CONVERGED_M;
+            // The next step would change the range by the factor below
+            // less than this one did.
+            let done = (new_range - range_m).abs() * STEP_SHRINK < CONVERGED_M;
             range_m = new_range;
             if done {
                 let vel = [0, 1, 2].map(|k| self.vel0_m_s[k] + dt * self.acc0_m_s2[k]);
                 return Some(SatLook {
                     range_m,
                     los_unit: [d[0] / range_m, d[1] / range_m, d[2] / range_m],
-                    vel_ecef_m_s: rotate_z(vel, angle),
+                    vel_ecef_m_s: rotate_z_sc(vel, sin, cos),
                     clock_bias_s: self.clock_bias0_s + self.clock_drift0 * dt,
                     clock_drift: self.clock_drift0,
                     los_m: d,
@@ -293,7 +336,13 @@ mod tests {
         let origin = Geodetic::from_degrees(41.5, 2.0, 100.0);
         let reference = geodetic_to_ecef(origin);
         let t = GpsTime::new(1575, 302_400.0 + 1800.0);
-        let mut worst = [0.0f64; 3];
+        let mut worst = [0.0f64; 4];
+        let up_of = |r: [f64; 3]| {
+            let g = cnrtk_gnss::coord::ecef_to_geodetic(r);
+            let (sp, cp) = g.lat_rad.sin_cos();
+            let (sl, cl) = g.lon_rad.sin_cos();
+            [cp * cl, cp * sl, sp]
+        };
         for (prn, m0) in [(1, 0.0), (2, 1.0), (3, 2.0), (4, 3.0), (5, 4.0), (6, 5.0)] {
             let eph = gps(prn, m0);
             let s = SatEpochState::new(&eph, 7, true, reference, t).expect("converges");
@@ -322,6 +371,7 @@ mod tests {
                         - rate(exact.los_unit, exact.state.vel_ecef_m_s),
                     look.elevation_rad(cnrtk_gnss::coord::ecef_to_geodetic(rcv))
                         - exact.elevation_rad,
+                    look.sin_elevation(up_of(rcv)).asin() - exact.elevation_rad,
                 ];
                 for (w, e) in worst.iter_mut().zip(errs) {
                     *w = w.max(e.abs());
@@ -337,5 +387,6 @@ mod tests {
         assert!(worst[0] < 1e-5, "range − clock differs by {} m", worst[0]);
         assert!(worst[1] < 1e-6, "range rate differs by {} m/s", worst[1]);
         assert!(worst[2] < 1e-9, "elevation differs by {} rad", worst[2]);
+        assert!(worst[3] < 1e-9, "asin(up · ρ̂) differs by {} rad", worst[3]);
     }
 }

@@ -48,13 +48,14 @@
 use crate::geometry::EpochGeometry;
 use crate::snapshot::{LevelStatus, SignalSnapshot, Snapshot, StationSnapshot};
 use crate::EngineError;
-use cnrtk_gnss::atmosphere::{fractional_day_of_year, tropo_slant_m};
-use cnrtk_gnss::coord::{ecef_to_enu, ecef_to_geodetic, sub};
+use cnrtk_gnss::atmosphere::{fractional_day_of_year, TropoSite};
+use cnrtk_gnss::coord::{ecef_to_geodetic, sub, Geodetic};
 use cnrtk_gnss::ephemeris::store::EphemerisStore;
 use cnrtk_gnss::travel::geometry;
 use cnrtk_gnss::{GpsTime, Sat, SignalCode, System};
 use std::borrow::Cow;
 use std::collections::BTreeMap;
+use std::sync::Arc;
 
 /// Interpolation method (config `engine.interpolation`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -156,69 +157,134 @@ fn eigen2(s: [f64; 3]) -> (f64, f64, [f64; 2]) {
 }
 
 /// Piecewise-linear weights along a line: stations at coordinates `s`,
-/// the user at `su`. Between stations, the two that bracket the user (the
-/// nearest on each side); beyond the ends, linear extrapolation from the
-/// two end stations. `None` when all stations share one coordinate.
-fn along_line(s: &[f64], su: f64) -> Option<Vec<f64>> {
-    let mut order: Vec<usize> = (0..s.len()).collect();
+/// the user at `su`, written to `w`. Between stations, the two that
+/// bracket the user (the nearest on each side); beyond the ends, linear
+/// extrapolation from the two end stations. `false` when all stations
+/// share one coordinate.
+fn along_line(s: &[f64], su: f64, order: &mut Vec<usize>, w: &mut Vec<f64>) -> bool {
+    order.clear();
+    order.extend(0..s.len());
     order.sort_by(|&a, &b| s[a].total_cmp(&s[b]));
-    let first = *order.first()?;
-    let last = *order.last()?;
+    let (Some(&first), Some(&last)) = (order.first(), order.last()) else {
+        return false;
+    };
     if s[last] - s[first] <= 0.0 {
-        return None;
+        return false;
     }
     // The pair (i, j), s[i] < s[j], whose segment holds (or, beyond the
     // ends, is nearest to) the user.
-    let (i, j) = if su <= s[first] {
-        let j = *order.iter().find(|&&k| s[k] > s[first])?;
-        (first, j)
+    let pair = if su <= s[first] {
+        order
+            .iter()
+            .find(|&&k| s[k] > s[first])
+            .map(|&j| (first, j))
     } else if su >= s[last] {
-        let i = *order.iter().rev().find(|&&k| s[k] < s[last])?;
-        (i, last)
+        order
+            .iter()
+            .rev()
+            .find(|&&k| s[k] < s[last])
+            .map(|&i| (i, last))
     } else {
-        let i = *order.iter().rev().find(|&&k| s[k] <= su)?;
-        let j = *order.iter().find(|&&k| s[k] > su)?;
-        (i, j)
+        let i = order.iter().rev().find(|&&k| s[k] <= su);
+        let j = order.iter().find(|&&k| s[k] > su);
+        i.zip(j).map(|(&i, &j)| (i, j))
+    };
+    let Some((i, j)) = pair else {
+        return false;
     };
     let wj = (su - s[i]) / (s[j] - s[i]);
-    let mut w = vec![0.0; s.len()];
+    w.clear();
+    w.resize(s.len(), 0.0);
     w[i] = 1.0 - wj;
     w[j] = wj;
-    Some(w)
+    true
 }
 
 fn bounded(w: &[f64], max_abs: f64) -> bool {
     w.iter().all(|x| x.is_finite() && x.abs() <= max_abs)
 }
 
-/// The weights of `stations` (name → ECEF antenna position) for a user at
-/// `user_ecef_m`. Empty when there are no stations.
-pub fn station_weights(
-    user_ecef_m: [f64; 3],
-    stations: &BTreeMap<String, [f64; 3]>,
-    opts: &InterpOptions,
-) -> Weights {
-    let origin = ecef_to_geodetic(user_ecef_m);
-    let names: Vec<&String> = stations.keys().collect();
-    // East/north of each station relative to the user.
-    let en: Vec<[f64; 2]> = stations
-        .values()
-        .map(|p| {
-            let e = ecef_to_enu(origin, sub(*p, user_ecef_m));
-            [e[0], e[1]]
-        })
-        .collect();
-    let make = |kind, w: Vec<f64>, spread_ratio, fell_back| Weights {
-        kind,
-        by_station: names.iter().map(|n| (*n).clone()).zip(w).collect(),
-        spread_ratio,
-        fell_back,
-    };
-    if en.is_empty() {
-        return make(WeightKind::InverseDistance, Vec::new(), 0.0, false);
+/// A user position prepared for the interpolation: its geodetic
+/// coordinates, local axes and troposphere model, computed once per
+/// position (a session keeps it while its user stays put).
+#[derive(Debug, Clone, PartialEq)]
+pub struct UserSite {
+    pub ecef_m: [f64; 3],
+    pub geodetic: Geodetic,
+    /// The local vertical, a unit vector (ECEF).
+    pub up: [f64; 3],
+    /// sin, cos of latitude and longitude.
+    sin_lat: f64,
+    cos_lat: f64,
+    sin_lon: f64,
+    cos_lon: f64,
+    tropo: TropoSite,
+}
+
+impl UserSite {
+    pub fn new(ecef_m: [f64; 3]) -> UserSite {
+        let geodetic = ecef_to_geodetic(ecef_m);
+        let (sin_lat, cos_lat) = geodetic.lat_rad.sin_cos();
+        let (sin_lon, cos_lon) = geodetic.lon_rad.sin_cos();
+        UserSite {
+            ecef_m,
+            geodetic,
+            up: [cos_lat * cos_lon, cos_lat * sin_lon, sin_lat],
+            sin_lat,
+            cos_lat,
+            sin_lon,
+            cos_lon,
+            tropo: TropoSite::new(geodetic),
+        }
     }
-    let dist: Vec<f64> = en.iter().map(|p| p[0].hypot(p[1])).collect();
-    let (centroid, s) = scatter(&en);
+
+    /// East, north of the ECEF vector `d_ecef_m` here (as
+    /// [`cnrtk_gnss::coord::ecef_to_enu`], same arithmetic).
+    fn east_north(&self, d_ecef_m: [f64; 3]) -> [f64; 2] {
+        let (sinp, cosp, sinl, cosl) = (self.sin_lat, self.cos_lat, self.sin_lon, self.cos_lon);
+        let [dx, dy, dz] = d_ecef_m;
+        [
+            -sinl * dx + cosl * dy,
+            -sinp * cosl * dx - sinp * sinl * dy + cosp * dz,
+        ]
+    }
+}
+
+/// Working memory of the weights.
+#[derive(Debug, Clone, Default)]
+struct WeightScratch {
+    en: Vec<[f64; 2]>,
+    dist: Vec<f64>,
+    along: Vec<f64>,
+    order: Vec<usize>,
+}
+
+/// The weights of stations at `positions` (ECEF) for the user at `site`,
+/// written to `w` (one per station, same order): which rule, spread ratio,
+/// whether the configured method fell back.
+fn weights_into(
+    site: &UserSite,
+    positions: &[[f64; 3]],
+    opts: &InterpOptions,
+    sc: &mut WeightScratch,
+    w: &mut Vec<f64>,
+) -> (WeightKind, f64, bool) {
+    w.clear();
+    // East/north of each station relative to the user.
+    let en = &mut sc.en;
+    en.clear();
+    en.extend(
+        positions
+            .iter()
+            .map(|p| site.east_north(sub(*p, site.ecef_m))),
+    );
+    if en.is_empty() {
+        return (WeightKind::InverseDistance, 0.0, false);
+    }
+    let dist = &mut sc.dist;
+    dist.clear();
+    dist.extend(en.iter().map(|p| p[0].hypot(p[1])));
+    let (centroid, s) = scatter(en);
     let (hi, lo, axis) = eigen2(s);
     let spread_ratio = if en.len() >= 3 && hi > 0.0 {
         (lo / hi).sqrt()
@@ -233,18 +299,22 @@ pub fn station_weights(
         .map(|(i, d)| (i, *d));
     if let Some((i, d)) = nearest {
         if d <= opts.at_station_m {
-            let mut w = vec![0.0; en.len()];
+            w.resize(en.len(), 0.0);
             w[i] = 1.0;
-            return make(WeightKind::AtStation, w, spread_ratio, false);
+            return (WeightKind::AtStation, spread_ratio, false);
         }
     }
-    let idw = || {
-        let inv: Vec<f64> = dist.iter().map(|d| 1.0 / d).collect();
-        let sum: f64 = inv.iter().sum();
-        inv.iter().map(|x| x / sum).collect::<Vec<f64>>()
+    let idw = |w: &mut Vec<f64>| {
+        w.clear();
+        w.extend(dist.iter().map(|d| 1.0 / d));
+        let sum: f64 = w.iter().sum();
+        for x in w.iter_mut() {
+            *x /= sum;
+        }
     };
     if opts.method == InterpolationMethod::InverseDistance {
-        return make(WeightKind::InverseDistance, idw(), spread_ratio, false);
+        idw(w);
+        return (WeightKind::InverseDistance, spread_ratio, false);
     }
     let n = en.len() as f64;
     // The user sits at the ENU origin: its offset from the centroid is −p̄.
@@ -257,29 +327,54 @@ pub fn station_weights(
                 (s[2] * u[0] - s[1] * u[1]) / det,
                 (-s[1] * u[0] + s[0] * u[1]) / det,
             ];
-            let w: Vec<f64> = en
-                .iter()
-                .map(|p| 1.0 / n + (p[0] - centroid[0]) * z[0] + (p[1] - centroid[1]) * z[1])
-                .collect();
-            if bounded(&w, opts.max_abs_weight) {
-                return make(WeightKind::Plane, w, spread_ratio, false);
+            w.extend(
+                en.iter()
+                    .map(|p| 1.0 / n + (p[0] - centroid[0]) * z[0] + (p[1] - centroid[1]) * z[1]),
+            );
+            if bounded(w, opts.max_abs_weight) {
+                return (WeightKind::Plane, spread_ratio, false);
             }
         }
     }
     if en.len() >= 2 && hi > 0.0 {
         let along = |p: [f64; 2]| p[0] * axis[0] + p[1] * axis[1];
         let su = along(u);
-        let sk: Vec<f64> = en
-            .iter()
-            .map(|p| along([p[0] - centroid[0], p[1] - centroid[1]]))
-            .collect();
-        if let Some(w) = along_line(&sk, su) {
-            if bounded(&w, opts.max_abs_weight) {
-                return make(WeightKind::AlongLine, w, spread_ratio, true);
-            }
+        let sk = &mut sc.along;
+        sk.clear();
+        sk.extend(
+            en.iter()
+                .map(|p| along([p[0] - centroid[0], p[1] - centroid[1]])),
+        );
+        if along_line(sk, su, &mut sc.order, w) && bounded(w, opts.max_abs_weight) {
+            return (WeightKind::AlongLine, spread_ratio, true);
         }
     }
-    make(WeightKind::InverseDistance, idw(), spread_ratio, true)
+    idw(w);
+    (WeightKind::InverseDistance, spread_ratio, true)
+}
+
+/// The weights of `stations` (name → ECEF antenna position) for a user at
+/// `user_ecef_m`. Empty when there are no stations.
+pub fn station_weights(
+    user_ecef_m: [f64; 3],
+    stations: &BTreeMap<String, [f64; 3]>,
+    opts: &InterpOptions,
+) -> Weights {
+    let positions: Vec<[f64; 3]> = stations.values().copied().collect();
+    let mut w = Vec::new();
+    let (kind, spread_ratio, fell_back) = weights_into(
+        &UserSite::new(user_ecef_m),
+        &positions,
+        opts,
+        &mut WeightScratch::default(),
+        &mut w,
+    );
+    Weights {
+        kind,
+        by_station: stations.keys().cloned().zip(w).collect(),
+        spread_ratio,
+        fell_back,
+    }
 }
 
 /// The interpolated correction of one satellite signal at the user.
@@ -320,6 +415,145 @@ pub struct UserCorrections {
     pub corrections: Vec<UserCorrection>,
 }
 
+/// The contributing stations of a served signal with their N̂ (cycles),
+/// shared between the users of a network epoch.
+pub type LevelMakeup = Arc<[(Arc<str>, Option<i64>)]>;
+
+/// [`UserCorrection`] as the allocation-free interpolation gives it
+/// ([`interpolate_into`]): the make-up of its level by index into the
+/// network epoch's (`CorrectionsBuf::makeups`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SignalCorrection {
+    pub sat: Sat,
+    pub signal: SignalCode,
+    pub code_m: Option<f64>,
+    pub phase_m: Option<f64>,
+    pub code_rate_m_s: Option<f64>,
+    pub phase_rate_m_s: Option<f64>,
+    pub wavelength_m: Option<f64>,
+    /// Sine of the elevation at the user.
+    pub sin_elevation: f64,
+    pub tropo_m: f64,
+    pub iode: u32,
+    pub slip: bool,
+    pub lock_s: f64,
+    pub level: LevelStatus,
+    /// Index of the contributing stations with their N̂ in the make-ups
+    /// of the corrections' network epoch.
+    pub makeup: usize,
+}
+
+impl SignalCorrection {
+    /// Elevation at the user, radians.
+    pub fn elevation_rad(&self) -> f64 {
+        self.sin_elevation.clamp(-1.0, 1.0).asin()
+    }
+
+    /// The same correction with its own copy of the level's make-up
+    /// (from `makeups`, those of its network epoch).
+    pub fn to_user_correction(&self, makeups: &[LevelMakeup]) -> UserCorrection {
+        UserCorrection {
+            sat: self.sat,
+            signal: self.signal,
+            code_m: self.code_m,
+            phase_m: self.phase_m,
+            code_rate_m_s: self.code_rate_m_s,
+            phase_rate_m_s: self.phase_rate_m_s,
+            wavelength_m: self.wavelength_m,
+            elevation_rad: self.elevation_rad(),
+            tropo_m: self.tropo_m,
+            iode: self.iode,
+            slip: self.slip,
+            lock_s: self.lock_s,
+            level: self.level,
+            ambiguities: makeups
+                .get(self.makeup)
+                .map(|m| m.iter().map(|(n, a)| (n.to_string(), *a)).collect())
+                .unwrap_or_default(),
+        }
+    }
+
+    /// From a [`UserCorrection`], with its make-up at `makeup`.
+    pub fn from_user_correction(c: &UserCorrection, makeup: usize) -> SignalCorrection {
+        SignalCorrection {
+            sat: c.sat,
+            signal: c.signal,
+            code_m: c.code_m,
+            phase_m: c.phase_m,
+            code_rate_m_s: c.code_rate_m_s,
+            phase_rate_m_s: c.phase_rate_m_s,
+            wavelength_m: c.wavelength_m,
+            sin_elevation: c.elevation_rad.sin(),
+            tropo_m: c.tropo_m,
+            iode: c.iode,
+            slip: c.slip,
+            lock_s: c.lock_s,
+            level: c.level,
+            makeup,
+        }
+    }
+}
+
+/// The make-up of a [`UserCorrection`]'s level, shared.
+pub fn makeup_of(c: &UserCorrection) -> LevelMakeup {
+    c.ambiguities
+        .iter()
+        .map(|(n, a)| (Arc::from(n.as_str()), *a))
+        .collect()
+}
+
+/// Per satellite and IODE: sine of the elevation and the troposphere at
+/// the user (`None`: no geometry).
+type SatAtUser = (Sat, u32, Option<(f64, f64)>);
+
+/// The user corrections of one epoch, as a buffer reused from epoch to
+/// epoch (and between users: one per thread will do) so that the
+/// interpolation allocates nothing in the steady state
+/// ([`interpolate_into`]).
+#[derive(Debug, Clone, Default)]
+pub struct CorrectionsBuf {
+    /// The epoch of the last interpolation.
+    pub time: Option<GpsTime>,
+    pub kind: Option<WeightKind>,
+    pub spread_ratio: f64,
+    pub fell_back: bool,
+    /// The usable stations, by name, and their weights (same order).
+    pub stations: Vec<Arc<str>>,
+    pub weights: Vec<f64>,
+    /// Sorted by (satellite, signal).
+    pub corrections: Vec<SignalCorrection>,
+    /// The level make-ups of the network epoch (`SignalCorrection::makeup`).
+    pub makeups: Arc<[LevelMakeup]>,
+    scratch: WeightScratch,
+    sats: Vec<SatAtUser>,
+}
+
+impl CorrectionsBuf {
+    /// The corrections as [`UserCorrections`] of `network` (copies).
+    pub fn to_user_corrections(&self, network: &str) -> UserCorrections {
+        UserCorrections {
+            time: self.time.unwrap_or(GpsTime::new(0, 0.0)),
+            network: network.to_string(),
+            weights: Weights {
+                kind: self.kind.unwrap_or(WeightKind::InverseDistance),
+                by_station: self
+                    .stations
+                    .iter()
+                    .map(|n| n.to_string())
+                    .zip(self.weights.iter().copied())
+                    .collect(),
+                spread_ratio: self.spread_ratio,
+                fell_back: self.fell_back,
+            },
+            corrections: self
+                .corrections
+                .iter()
+                .map(|c| c.to_user_correction(&self.makeups))
+                .collect(),
+        }
+    }
+}
+
 /// A station's signal brought to the snapshot time (extrapolated when the
 /// station is late); `None` where it cannot be.
 fn at_time(st: &StationSnapshot, s: &SignalSnapshot, t: GpsTime) -> (Option<f64>, Option<f64>) {
@@ -343,6 +577,24 @@ fn weighted(values: &[Option<f64>], w: &[f64]) -> Option<f64> {
     Some(sum)
 }
 
+/// The user's elevation of a satellite from its broadcast ephemeris (the
+/// IODE the corrections were made with, else the store's choice), with
+/// light time: the sine of the elevation.
+fn exact_elevation(
+    store: &EphemerisStore,
+    user_ecef_m: [f64; 3],
+    t: GpsTime,
+    sat: Sat,
+    iode: u32,
+) -> Option<f64> {
+    let eph = store
+        .find_iode(sat, iode)
+        .or_else(|| store.select(sat, t))?;
+    geometry(eph, user_ecef_m, t)
+        .ok()
+        .map(|g| g.elevation_rad.sin())
+}
+
 /// Interpolates the corrections of `network` in `snapshot` at `user_ecef_m`,
 /// the user's elevation angles from the broadcast ephemeris of each
 /// satellite (the IODE the corrections were made with).
@@ -353,14 +605,17 @@ pub fn interpolate(
     store: &EphemerisStore,
     opts: &InterpOptions,
 ) -> Result<UserCorrections, EngineError> {
-    let t = snapshot.time;
-    let elevation = |sat: Sat, iode: u32| {
-        let eph = store
-            .find_iode(sat, iode)
-            .or_else(|| store.select(sat, t))?;
-        geometry(eph, user_ecef_m, t).ok().map(|g| g.elevation_rad)
-    };
-    interpolate_with(snapshot, network, user_ecef_m, &elevation, opts)
+    let mut out = CorrectionsBuf::default();
+    interpolate_into(
+        snapshot,
+        network,
+        &UserSite::new(user_ecef_m),
+        store,
+        None,
+        opts,
+        &mut out,
+    )?;
+    Ok(out.to_user_corrections(network))
 }
 
 /// As [`interpolate`], the user's elevation of a satellite (given its IODE)
@@ -393,22 +648,57 @@ pub fn interpolate_with_geometry(
     shared: &EpochGeometry,
     opts: &InterpOptions,
 ) -> Result<UserCorrections, EngineError> {
-    let Some(net) = shared.network(snapshot.time, network, opts) else {
-        return interpolate(snapshot, network, user_ecef_m, store, opts);
+    let mut out = CorrectionsBuf::default();
+    interpolate_into(
+        snapshot,
+        network,
+        &UserSite::new(user_ecef_m),
+        store,
+        Some(shared),
+        opts,
+        &mut out,
+    )?;
+    Ok(out.to_user_corrections(network))
+}
+
+/// The interpolation behind [`interpolate`] (`shared` `None`) and
+/// [`interpolate_with_geometry`], into `out`, allocating nothing in the
+/// steady state when `shared` fits (else the network epoch is built here).
+/// The user's elevations come from `shared`'s satellite states where it
+/// has the satellite (`up · ρ̂` for their sine,
+/// [`crate::geometry::SatLook::sin_elevation`]), else from the broadcast
+/// ephemeris.
+pub fn interpolate_into(
+    snapshot: &Snapshot,
+    network: &str,
+    site: &UserSite,
+    store: &EphemerisStore,
+    shared: Option<&EpochGeometry>,
+    opts: &InterpOptions,
+    out: &mut CorrectionsBuf,
+) -> Result<(), EngineError> {
+    let t = snapshot.time;
+    let user = site.ecef_m;
+    let (Some(shared), Some(net)) = (
+        shared,
+        shared.and_then(|g| g.network(snapshot.time, network, opts)),
+    ) else {
+        let net = NetworkEpoch::new(snapshot, network, opts)?;
+        net.interpolate_into(
+            site,
+            &mut |sat, iode| exact_elevation(store, user, t, sat, iode),
+            opts,
+            out,
+        );
+        return Ok(());
     };
     let net = net.as_ref().map_err(Clone::clone)?;
-    let origin = ecef_to_geodetic(user_ecef_m);
-    let t = snapshot.time;
-    let elevation = |sat: Sat, iode: u32| match shared.sat(sat, iode) {
-        Some(s) => s.look(user_ecef_m).map(|l| l.elevation_rad(origin)),
-        None => {
-            let eph = store
-                .find_iode(sat, iode)
-                .or_else(|| store.select(sat, t))?;
-            geometry(eph, user_ecef_m, t).ok().map(|g| g.elevation_rad)
-        }
+    let mut at_user = |sat: Sat, iode: u32| match shared.sat(sat, iode) {
+        Some(s) => s.look(user).map(|l| l.sin_elevation(site.up)),
+        None => exact_elevation(store, user, t, sat, iode),
     };
-    Ok(net.interpolate(user_ecef_m, &elevation, opts))
+    net.interpolate_into(site, &mut at_user, opts, out);
+    Ok(())
 }
 
 /// One satellite signal as a network serves it at the epoch, from every
@@ -428,7 +718,6 @@ struct ServedSignal {
     slip: bool,
     lock_s: f64,
     level: LevelStatus,
-    ambiguities: Vec<(String, Option<i64>)>,
 }
 
 /// The part of a network's interpolation at one epoch that is the same for
@@ -440,10 +729,15 @@ struct ServedSignal {
 #[derive(Debug, Clone, PartialEq)]
 pub struct NetworkEpoch {
     time: GpsTime,
+    /// Fractional day of year of the epoch (Niell).
+    day_of_year: f64,
     network: String,
-    /// Usable stations' positions, by name.
-    positions: BTreeMap<String, [f64; 3]>,
+    /// Usable stations' names and positions, by name.
+    names: Vec<Arc<str>>,
+    positions: Vec<[f64; 3]>,
     signals: Vec<ServedSignal>,
+    /// Per served signal, the contributing stations with their N̂.
+    makeups: Arc<[LevelMakeup]>,
     /// The options the signals were prepared with.
     max_age_s: f64,
     tropo_restore: bool,
@@ -485,14 +779,13 @@ impl NetworkEpoch {
                 None => {}
             }
         }
-        let positions: BTreeMap<String, [f64; 3]> = usable
-            .iter()
-            .map(|(n, st)| (n.to_string(), st.pos_ecef_m))
-            .collect();
+        let names: Vec<Arc<str>> = usable.keys().map(|n| Arc::from(*n)).collect();
+        let positions: Vec<[f64; 3]> = usable.values().map(|st| st.pos_ecef_m).collect();
         let master = usable
             .get(net.master.as_str())
             .expect("the master is in the usable set (checked above)");
         let mut signals = Vec::new();
+        let mut makeups: Vec<LevelMakeup> = Vec::new();
         for (&(sat, signal), ms) in &master.signals {
             if net.withheld.contains(&sat) {
                 continue;
@@ -538,18 +831,23 @@ impl NetworkEpoch {
                     .map(|s| s.level)
                     .max()
                     .unwrap_or(LevelStatus::Float),
-                ambiguities: usable
-                    .keys()
-                    .zip(&per)
-                    .map(|(n, s)| (n.to_string(), s.ambiguity_cycles))
-                    .collect(),
             });
+            makeups.push(
+                names
+                    .iter()
+                    .zip(&per)
+                    .map(|(n, s)| (n.clone(), s.ambiguity_cycles))
+                    .collect(),
+            );
         }
         Ok(NetworkEpoch {
             time: t,
+            day_of_year: fractional_day_of_year(t),
             network: network.to_string(),
+            names,
             positions,
             signals,
+            makeups: makeups.into(),
             max_age_s: opts.max_age_s,
             tropo_restore: opts.tropo_restore,
         })
@@ -577,52 +875,78 @@ impl NetworkEpoch {
         elevation_at_user: &dyn Fn(Sat, u32) -> Option<f64>,
         opts: &InterpOptions,
     ) -> UserCorrections {
-        let weights = station_weights(user_ecef_m, &self.positions, opts);
-        let w: Vec<f64> = weights.by_station.values().copied().collect();
-        let user = ecef_to_geodetic(user_ecef_m);
-        let doy = fractional_day_of_year(self.time);
-        let mut corrections = Vec::with_capacity(self.signals.len());
-        let mut elevations: Vec<(Sat, u32, Option<f64>)> = Vec::new();
-        for s in &self.signals {
-            // One orbit evaluation per satellite, not per signal.
-            let el_u = match elevations.iter().find(|e| e.0 == s.sat && e.1 == s.iode) {
+        let mut out = CorrectionsBuf::default();
+        self.interpolate_into(
+            &UserSite::new(user_ecef_m),
+            &mut |sat, iode| elevation_at_user(sat, iode).map(f64::sin),
+            opts,
+            &mut out,
+        );
+        out.to_user_corrections(&self.network)
+    }
+
+    /// As [`Self::interpolate`], into `out` (no allocation in the steady
+    /// state); `at_user` gives the sine of a satellite's elevation at the
+    /// user (asked once per satellite and IODE).
+    pub fn interpolate_into(
+        &self,
+        site: &UserSite,
+        at_user: &mut dyn FnMut(Sat, u32) -> Option<f64>,
+        opts: &InterpOptions,
+        out: &mut CorrectionsBuf,
+    ) {
+        let (kind, spread_ratio, fell_back) = weights_into(
+            site,
+            &self.positions,
+            opts,
+            &mut out.scratch,
+            &mut out.weights,
+        );
+        out.time = Some(self.time);
+        out.kind = Some(kind);
+        out.spread_ratio = spread_ratio;
+        out.fell_back = fell_back;
+        out.stations.clone_from(&self.names);
+        if !Arc::ptr_eq(&out.makeups, &self.makeups) {
+            out.makeups = self.makeups.clone();
+        }
+        out.corrections.clear();
+        out.sats.clear();
+        let w = &out.weights;
+        let tropo = self
+            .tropo_restore
+            .then(|| site.tropo.at_day(self.day_of_year));
+        for (makeup, s) in self.signals.iter().enumerate() {
+            // One orbit evaluation and troposphere per satellite, not per
+            // signal.
+            let at = match out.sats.iter().find(|e| e.0 == s.sat && e.1 == s.iode) {
                 Some(e) => e.2,
                 None => {
-                    let el = elevation_at_user(s.sat, s.iode);
-                    elevations.push((s.sat, s.iode, el));
-                    el
+                    let at = at_user(s.sat, s.iode)
+                        .map(|sin_el| (sin_el, tropo.as_ref().map_or(0.0, |d| d.slant_m(sin_el))));
+                    out.sats.push((s.sat, s.iode, at));
+                    at
                 }
             };
-            let Some(el_u) = el_u else {
+            let Some((sin_el_u, tropo_u)) = at else {
                 continue;
             };
-            let tropo_u = if self.tropo_restore {
-                tropo_slant_m(user, el_u, doy)
-            } else {
-                0.0
-            };
-            corrections.push(UserCorrection {
+            out.corrections.push(SignalCorrection {
                 sat: s.sat,
                 signal: s.signal,
-                code_m: weighted(&s.codes_m, &w).map(|v| v + tropo_u),
-                phase_m: weighted(&s.phases_m, &w).map(|v| v + tropo_u),
-                code_rate_m_s: weighted(&s.code_rates_m_s, &w),
-                phase_rate_m_s: weighted(&s.phase_rates_m_s, &w),
+                code_m: weighted(&s.codes_m, w).map(|v| v + tropo_u),
+                phase_m: weighted(&s.phases_m, w).map(|v| v + tropo_u),
+                code_rate_m_s: weighted(&s.code_rates_m_s, w),
+                phase_rate_m_s: weighted(&s.phase_rates_m_s, w),
                 wavelength_m: s.wavelength_m,
-                elevation_rad: el_u,
+                sin_elevation: sin_el_u,
                 tropo_m: tropo_u,
                 iode: s.iode,
                 slip: s.slip,
                 lock_s: s.lock_s,
                 level: s.level,
-                ambiguities: s.ambiguities.clone(),
+                makeup,
             });
-        }
-        UserCorrections {
-            time: self.time,
-            network: self.network.clone(),
-            weights,
-            corrections,
         }
     }
 }

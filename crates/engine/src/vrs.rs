@@ -47,9 +47,10 @@
 //! satellite of a band is a
 //! phase bias of the virtual receiver: double differences do not see it.
 
-use crate::geometry::EpochGeometry;
+use crate::geometry::{EpochGeometry, SatEpochState};
 use crate::interp::{
-    interpolate, interpolate_with_geometry, InterpOptions, UserCorrection, UserCorrections,
+    interpolate_into, makeup_of, CorrectionsBuf, InterpOptions, LevelMakeup, SignalCorrection,
+    UserCorrection, UserSite,
 };
 use crate::snapshot::{LevelStatus, Snapshot};
 use crate::spp::group_delay_m;
@@ -57,9 +58,11 @@ use crate::EngineError;
 use cnrtk_gnss::constants::SPEED_OF_LIGHT_M_S;
 use cnrtk_gnss::coord::dot;
 use cnrtk_gnss::ephemeris::store::EphemerisStore;
+use cnrtk_gnss::ephemeris::Ephemeris;
 use cnrtk_gnss::travel::geometry;
 use cnrtk_gnss::{GpsTime, ObsEpoch, Sat, SatObs, SignalCode, SignalObs};
 use std::collections::BTreeMap;
+use std::sync::Arc;
 
 /// Options of the VRS generator.
 #[derive(Debug, Clone, PartialEq)]
@@ -93,7 +96,7 @@ enum LevelKey {
     /// Every contributor on the common level.
     Common,
     /// Network and contributors with their N̂.
-    Local(String, Vec<(String, Option<i64>)>),
+    Local(Arc<str>, LevelMakeup),
 }
 
 #[derive(Debug, Clone)]
@@ -106,9 +109,21 @@ struct VrsArc {
     last_rate_m_s: Option<f64>,
 }
 
+/// A satellite signal as one integer (system, PRN, band, attribute), the
+/// key of the generator's arcs.
+fn arc_key(sat: Sat, signal: SignalCode) -> u32 {
+    (u32::from(sat.system as u8) << 24)
+        | (u32::from(sat.prn) << 16)
+        | (u32::from(signal.band) << 8)
+        | u32::from(signal.attr)
+}
+
 /// Per satellite and IODE: range minus clock and range rate minus clock
 /// drift at the virtual position, metres and m/s (`None`: no geometry).
 type SatGeo = (Sat, u32, Option<(f64, f64)>);
+
+/// A system and band (the band digit as a number).
+type Band = (cnrtk_gnss::System, u8);
 
 /// Largest distance of a band's median jump from its integer, cycles.
 const COMMON_JUMP_TOLERANCE_CYCLES: f64 = 0.2;
@@ -124,8 +139,8 @@ fn mostly(agree: usize, of: usize) -> bool {
 }
 
 /// The median of per-signal jumps (metres) when most of them agree with it
-/// within [`COMMON_JUMP_TOLERANCE_M`].
-fn agreed_median_m(mut v: Vec<f64>) -> Option<f64> {
+/// within [`COMMON_JUMP_TOLERANCE_M`] (`v` is sorted in place).
+fn agreed_median_m(v: &mut [f64]) -> Option<f64> {
     if v.is_empty() {
         return None;
     }
@@ -138,18 +153,77 @@ fn agreed_median_m(mut v: Vec<f64>) -> Option<f64> {
     mostly(agree, v.len()).then_some(median)
 }
 
+/// Working memory of the synthesis.
+#[derive(Debug, Clone, Default)]
+struct SynthScratch {
+    geo: Vec<SatGeo>,
+    /// (band, index of the correction, jump in metres, wavelength).
+    jumps: Vec<(Band, usize, f64, f64)>,
+    values: Vec<f64>,
+}
+
+/// Buffers of [`VrsGenerator::epoch_into`], reused from epoch to epoch and
+/// between generators (one per thread will do): with them a virtual epoch
+/// allocates nothing in the steady state.
+#[derive(Debug, Clone)]
+pub struct VrsBuffers {
+    /// The virtual observations of the last [`VrsGenerator::epoch_into`].
+    pub epoch: ObsEpoch,
+    user: CorrectionsBuf,
+    previous: CorrectionsBuf,
+    synth: SynthScratch,
+}
+
+impl Default for VrsBuffers {
+    fn default() -> Self {
+        VrsBuffers {
+            epoch: ObsEpoch {
+                time: GpsTime::new(0, 0.0),
+                station_id: 0,
+                sats: Vec::new(),
+            },
+            user: CorrectionsBuf::default(),
+            previous: CorrectionsBuf::default(),
+            synth: SynthScratch::default(),
+        }
+    }
+}
+
+impl VrsBuffers {
+    pub fn new() -> VrsBuffers {
+        VrsBuffers::default()
+    }
+}
+
+/// What one synthesis is made from.
+struct SynthInput<'a> {
+    time: GpsTime,
+    network: &'a str,
+    corrections: &'a [SignalCorrection],
+    /// The level make-ups the corrections index.
+    makeups: &'a [LevelMakeup],
+    /// The previous network's corrections of the same epoch (at a change).
+    previous: Option<&'a [SignalCorrection]>,
+    store: &'a EphemerisStore,
+    /// Satellite states of this epoch.
+    shared: Option<&'a EpochGeometry>,
+}
+
 /// The VRS of one virtual position: lock-time state across epochs (one call
 /// per epoch, in time order).
 #[derive(Debug, Clone)]
 pub struct VrsGenerator {
     pos_ecef_m: [f64; 3],
     opts: VrsOptions,
-    arcs: BTreeMap<(Sat, SignalCode), VrsArc>,
+    /// Sorted by [`arc_key`].
+    arcs: Vec<(u32, VrsArc)>,
     /// Per system and band, what was taken into the virtual station's own
     /// phase (common jumps), metres.
-    band_offsets_m: BTreeMap<(cnrtk_gnss::System, u8), f64>,
+    band_offsets_m: BTreeMap<Band, f64>,
     /// The network of the previous epoch.
-    last_network: Option<String>,
+    last_network: Option<Arc<str>>,
+    /// The user position of the last interpolation, prepared.
+    site: Option<UserSite>,
 }
 
 impl VrsGenerator {
@@ -158,15 +232,23 @@ impl VrsGenerator {
         VrsGenerator {
             pos_ecef_m,
             opts,
-            arcs: BTreeMap::new(),
+            arcs: Vec::new(),
             band_offsets_m: BTreeMap::new(),
             last_network: None,
+            site: None,
         }
     }
 
     /// The virtual position, ECEF metres.
     pub fn pos_ecef_m(&self) -> [f64; 3] {
         self.pos_ecef_m
+    }
+
+    /// The arc of a satellite signal.
+    fn arc(&self, sat: Sat, signal: SignalCode) -> Option<&VrsArc> {
+        let key = arc_key(sat, signal);
+        let i = self.arcs.binary_search_by_key(&key, |a| a.0).ok()?;
+        Some(&self.arcs[i].1)
     }
 
     /// The virtual observations of the snapshot's epoch from `network`, its
@@ -178,12 +260,9 @@ impl VrsGenerator {
         user_ecef_m: [f64; 3],
         store: &EphemerisStore,
     ) -> Result<ObsEpoch, EngineError> {
-        self.epoch_from(
-            network,
-            |net, opts| interpolate(snapshot, net, user_ecef_m, store, opts),
-            store,
-            None,
-        )
+        let mut bufs = VrsBuffers::default();
+        self.epoch_from(snapshot, network, user_ecef_m, store, None, &mut bufs)?;
+        Ok(bufs.epoch)
     }
 
     /// As [`Self::epoch`], the per-epoch work shared between generators
@@ -200,40 +279,76 @@ impl VrsGenerator {
         store: &EphemerisStore,
         shared: &EpochGeometry,
     ) -> Result<ObsEpoch, EngineError> {
+        let mut bufs = VrsBuffers::default();
         self.epoch_from(
+            snapshot,
             network,
-            |net, opts| interpolate_with_geometry(snapshot, net, user_ecef_m, store, shared, opts),
+            user_ecef_m,
             store,
             Some(shared),
-        )
+            &mut bufs,
+        )?;
+        Ok(bufs.epoch)
     }
 
-    /// The virtual observations from `interp`olated corrections of
-    /// `network` and, at a change of network, of the previous network at
-    /// the same epoch (for the common step between the two, module doc);
-    /// with `shared` satellite states where they are of the epoch.
+    /// As [`Self::epoch_with`], into `bufs` (its `epoch`, also returned):
+    /// no allocation in the steady state. The user position is prepared
+    /// once while it stays the same ([`UserSite`]). On error the
+    /// generator's state is unchanged and `bufs.epoch` holds nothing of
+    /// this call.
+    pub fn epoch_into<'b>(
+        &mut self,
+        snapshot: &Snapshot,
+        network: &str,
+        user_ecef_m: [f64; 3],
+        store: &EphemerisStore,
+        shared: &EpochGeometry,
+        bufs: &'b mut VrsBuffers,
+    ) -> Result<&'b ObsEpoch, EngineError> {
+        self.epoch_from(snapshot, network, user_ecef_m, store, Some(shared), bufs)?;
+        Ok(&bufs.epoch)
+    }
+
+    /// The virtual observations from the corrections of `network`
+    /// interpolated at the user and, at a change of network, of the
+    /// previous network at the same epoch (for the common step between the
+    /// two, module doc); with `shared` satellite states where they are of
+    /// the epoch.
     fn epoch_from(
         &mut self,
+        snapshot: &Snapshot,
         network: &str,
-        interp: impl Fn(&str, &InterpOptions) -> Result<UserCorrections, EngineError>,
+        user_ecef_m: [f64; 3],
         store: &EphemerisStore,
         shared: Option<&EpochGeometry>,
-    ) -> Result<ObsEpoch, EngineError> {
-        let user = interp(network, &self.opts.interp)?;
+        bufs: &mut VrsBuffers,
+    ) -> Result<(), EngineError> {
+        if self.site.as_ref().is_none_or(|s| s.ecef_m != user_ecef_m) {
+            self.site = Some(UserSite::new(user_ecef_m));
+        }
+        let site = self.site.as_ref().expect("set above");
+        let opts = &self.opts.interp;
+        interpolate_into(snapshot, network, site, store, shared, opts, &mut bufs.user)?;
         let previous = match self.last_network.as_deref() {
-            Some(old) if old != network => interp(old, &self.opts.interp).ok(),
+            Some(old) if old != network => {
+                interpolate_into(snapshot, old, site, store, shared, opts, &mut bufs.previous)
+                    .ok()
+                    .map(|()| bufs.previous.corrections.as_slice())
+            }
             _ => None,
         };
-        let previous = previous.as_ref().map(|p| p.corrections.as_slice());
-        let shared = shared.filter(|g| g.time() == user.time);
-        Ok(self.synthesize_with(
-            user.time,
+        let time = bufs.user.time.unwrap_or(snapshot.time);
+        let input = SynthInput {
+            time,
             network,
-            &user.corrections,
+            corrections: &bufs.user.corrections,
+            makeups: &bufs.user.makeups,
             previous,
             store,
-            shared,
-        ))
+            shared: shared.filter(|g| g.time() == time),
+        };
+        self.synthesize_into(&input, &mut bufs.synth, &mut bufs.epoch);
+        Ok(())
     }
 
     /// Per band, the median of (new − previous) over the signals on the
@@ -241,10 +356,10 @@ impl VrsGenerator {
     /// (at least three) agree with it within [`COMMON_JUMP_TOLERANCE_M`].
     fn same_epoch_steps(
         &self,
-        corrections: &[UserCorrection],
-        previous: &[UserCorrection],
-    ) -> BTreeMap<(cnrtk_gnss::System, u8), f64> {
-        let mut diffs: BTreeMap<(cnrtk_gnss::System, u8), Vec<f64>> = BTreeMap::new();
+        corrections: &[SignalCorrection],
+        previous: &[SignalCorrection],
+    ) -> BTreeMap<Band, f64> {
+        let mut diffs: BTreeMap<Band, Vec<f64>> = BTreeMap::new();
         for c in corrections {
             if !self.continues_on_common_level(c) {
                 continue;
@@ -267,12 +382,12 @@ impl VrsGenerator {
         }
         diffs
             .into_iter()
-            .filter_map(|(band, v)| Some((band, agreed_median_m(v)?)))
+            .filter_map(|(band, mut v)| Some((band, agreed_median_m(&mut v)?)))
             .collect()
     }
 
     /// A correction on the common level, no slip, served: its arc may go on.
-    fn continues_on_common_level(&self, c: &UserCorrection) -> bool {
+    fn continues_on_common_level(&self, c: &SignalCorrection) -> bool {
         c.level == LevelStatus::Leveled && !c.slip && c.level <= self.opts.max_level
     }
 
@@ -285,20 +400,21 @@ impl VrsGenerator {
         &mut self,
         time: GpsTime,
         network_changed: bool,
-        steps: &BTreeMap<(cnrtk_gnss::System, u8), f64>,
-        corrections: &[UserCorrection],
+        steps: &BTreeMap<Band, f64>,
+        corrections: &[SignalCorrection],
+        sc: &mut SynthScratch,
     ) {
         // Per band: (jump in metres, wavelength) of each continuing signal,
         // less the same-epoch step between networks.
-        let mut diffs: BTreeMap<(cnrtk_gnss::System, u8), Vec<(f64, f64)>> = BTreeMap::new();
-        for c in corrections {
+        sc.jumps.clear();
+        for (i, c) in corrections.iter().enumerate() {
             if !self.continues_on_common_level(c) {
                 continue;
             }
             let (Some(d), Some(lam)) = (c.phase_m, c.wavelength_m) else {
                 continue;
             };
-            let Some(a) = self.arcs.get(&(c.sat, c.signal)) else {
+            let Some(a) = self.arc(c.sat, c.signal) else {
                 continue;
             };
             let dt = time - a.last;
@@ -309,29 +425,41 @@ impl VrsGenerator {
             let predicted = a.last_phase_m
                 + a.last_rate_m_s.unwrap_or(0.0) * dt
                 + steps.get(&band).copied().unwrap_or(0.0);
-            diffs.entry(band).or_default().push((d - predicted, lam));
+            sc.jumps.push((band, i, d - predicted, lam));
         }
-        for (band, v) in diffs {
-            let mut cycles: Vec<f64> = v.iter().map(|(m, lam)| m / lam).collect();
+        // By band, each band's signals in the order of the corrections.
+        sc.jumps.sort_unstable_by_key(|j| (j.0, j.1));
+        let mut from = 0;
+        while from < sc.jumps.len() {
+            let band = sc.jumps[from].0;
+            let to = from + sc.jumps[from..].iter().take_while(|j| j.0 == band).count();
+            let v = &sc.jumps[from..to];
+            let cycles = &mut sc.values;
+            cycles.clear();
+            cycles.extend(v.iter().map(|j| j.2 / j.3));
             cycles.sort_by(f64::total_cmp);
             let jump = cycles[cycles.len() / 2].round();
             let agree = cycles
                 .iter()
                 .filter(|x| (*x - jump).abs() <= COMMON_JUMP_TOLERANCE_CYCLES)
                 .count();
-            let lam = v[0].1;
+            let lam = v[0].3;
             let taken_m = if jump != 0.0 && mostly(agree, v.len()) {
                 jump * lam
             } else if network_changed && !steps.contains_key(&band) {
                 // The previous network is gone: the prediction is all
                 // there is to compare with.
-                agreed_median_m(v.iter().map(|x| x.0).collect()).unwrap_or(0.0)
+                let m = &mut sc.values;
+                m.clear();
+                m.extend(v.iter().map(|j| j.2));
+                agreed_median_m(m).unwrap_or(0.0)
             } else {
                 0.0
             };
             if taken_m != 0.0 {
                 *self.band_offsets_m.entry(band).or_insert(0.0) += taken_m;
             }
+            from = to;
         }
         for (band, step) in steps {
             *self.band_offsets_m.entry(*band).or_insert(0.0) += step;
@@ -347,83 +475,143 @@ impl VrsGenerator {
         corrections: &[UserCorrection],
         store: &EphemerisStore,
     ) -> ObsEpoch {
-        self.synthesize_with(time, network, corrections, None, store, None)
+        let makeups: Vec<LevelMakeup> = corrections.iter().map(makeup_of).collect();
+        let corrections: Vec<SignalCorrection> = corrections
+            .iter()
+            .enumerate()
+            .map(|(i, c)| SignalCorrection::from_user_correction(c, i))
+            .collect();
+        let input = SynthInput {
+            time,
+            network,
+            corrections: &corrections,
+            makeups: &makeups,
+            previous: None,
+            store,
+            shared: None,
+        };
+        let mut bufs = VrsBuffers::default();
+        self.synthesize_into(&input, &mut bufs.synth, &mut bufs.epoch);
+        bufs.epoch
     }
 
-    /// [`Self::synthesize`], with the previous network's corrections of the
-    /// same epoch at a change of network (module doc), and the satellites'
-    /// states of the epoch from `shared` where it has them.
-    fn synthesize_with(
-        &mut self,
+    /// Range minus clock and range rate minus clock drift at the virtual
+    /// position from the satellite's shared state when there is one, else
+    /// from its ephemeris.
+    fn range_and_rate(
+        &self,
+        sat_state: Option<&SatEpochState>,
+        eph: &Ephemeris,
         time: GpsTime,
-        network: &str,
-        corrections: &[UserCorrection],
-        previous: Option<&[UserCorrection]>,
-        store: &EphemerisStore,
-        shared: Option<&EpochGeometry>,
-    ) -> ObsEpoch {
+    ) -> Option<(f64, f64)> {
+        // (range, line of sight, velocity, clock bias, drift)
+        let look = match sat_state {
+            Some(s) => s.look(self.pos_ecef_m).map(|l| {
+                (
+                    l.range_m,
+                    l.los_unit,
+                    l.vel_ecef_m_s,
+                    l.clock_bias_s,
+                    l.clock_drift,
+                )
+            }),
+            None => geometry(eph, self.pos_ecef_m, time).ok().map(|g| {
+                let st = g.state;
+                (
+                    g.range_m,
+                    g.los_unit,
+                    st.vel_ecef_m_s,
+                    st.clock_bias_s,
+                    st.clock_drift,
+                )
+            }),
+        };
+        look.map(|(range_m, los, vel, bias_s, drift)| {
+            (
+                range_m - SPEED_OF_LIGHT_M_S * bias_s,
+                dot(los, vel) - SPEED_OF_LIGHT_M_S * drift,
+            )
+        })
+    }
+
+    /// [`Self::synthesize`] into `out`, with the previous network's
+    /// corrections of the same epoch at a change of network (module doc),
+    /// and the satellites' states of the epoch from `shared` where it has
+    /// them.
+    fn synthesize_into(
+        &mut self,
+        input: &SynthInput<'_>,
+        sc: &mut SynthScratch,
+        out: &mut ObsEpoch,
+    ) {
+        let SynthInput {
+            time,
+            network,
+            corrections,
+            makeups,
+            previous,
+            store,
+            shared,
+        } = *input;
         let changed = self.last_network.as_deref().is_some_and(|n| n != network);
-        self.last_network = Some(network.to_string());
+        if self.last_network.as_deref() != Some(network) {
+            self.last_network = Some(Arc::from(network));
+        }
+        let network_key = self.last_network.clone().expect("set above");
         let steps = match previous {
             Some(p) if changed => self.same_epoch_steps(corrections, p),
             _ => BTreeMap::new(),
         };
-        self.absorb_common_jumps(time, changed, &steps, corrections);
-        let mut geo: Vec<SatGeo> = Vec::new();
-        let mut sats: BTreeMap<Sat, SatObs> = BTreeMap::new();
+        self.absorb_common_jumps(time, changed, &steps, corrections, sc);
+        sc.geo.clear();
+        out.time = time;
+        out.station_id = self.opts.station_id;
+        // Satellites filled so far (the first `n` of `out.sats`, their
+        // signal lists reused).
+        let mut n = 0usize;
+        let mut sorted = true;
+        // The ephemeris and geometry of the previous correction's satellite
+        // and IODE (the corrections come by satellite).
+        type Found<'e> = Option<(&'e Ephemeris, Option<(f64, f64)>)>;
+        let mut last: Option<(Sat, u32, Found<'_>)> = None;
         for c in corrections {
             if c.level > self.opts.max_level {
                 continue;
             }
-            let sat_state = shared
-                .and_then(|g| g.sat(c.sat, c.iode))
-                .filter(|s| s.exact);
-            let Some(eph) = sat_state
-                .map(|s| &s.eph)
-                .or_else(|| store.find_iode(c.sat, c.iode))
-            else {
-                continue;
-            };
-            // One orbit evaluation per satellite, not per signal: range
-            // minus clock, and range rate minus clock drift.
-            let cached = geo
-                .iter()
-                .find(|x| x.0 == c.sat && x.1 == c.iode)
-                .map(|x| x.2);
-            let g = match cached {
-                Some(g) => g,
-                None => {
-                    // (range, line of sight, velocity, clock bias, drift)
-                    let look = match sat_state {
-                        Some(s) => s.look(self.pos_ecef_m).map(|l| {
-                            (
-                                l.range_m,
-                                l.los_unit,
-                                l.vel_ecef_m_s,
-                                l.clock_bias_s,
-                                l.clock_drift,
-                            )
-                        }),
-                        None => geometry(eph, self.pos_ecef_m, time).ok().map(|g| {
-                            let st = g.state;
-                            (
-                                g.range_m,
-                                g.los_unit,
-                                st.vel_ecef_m_s,
-                                st.clock_bias_s,
-                                st.clock_drift,
-                            )
-                        }),
-                    };
-                    let g = look.map(|(range_m, los, vel, bias_s, drift)| {
-                        (
-                            range_m - SPEED_OF_LIGHT_M_S * bias_s,
-                            dot(los, vel) - SPEED_OF_LIGHT_M_S * drift,
-                        )
+            let found = match last {
+                Some((sat, iode, f)) if sat == c.sat && iode == c.iode => f,
+                _ => {
+                    let sat_state = shared
+                        .and_then(|g| g.sat(c.sat, c.iode))
+                        .filter(|s| s.exact);
+                    let eph = sat_state
+                        .map(|s| &s.eph)
+                        .or_else(|| store.find_iode(c.sat, c.iode));
+                    let f = eph.map(|eph| {
+                        // One orbit evaluation per satellite, not per
+                        // signal: range minus clock, and range rate minus
+                        // clock drift.
+                        let cached = sc
+                            .geo
+                            .iter()
+                            .find(|x| x.0 == c.sat && x.1 == c.iode)
+                            .map(|x| x.2);
+                        let g = match cached {
+                            Some(g) => g,
+                            None => {
+                                let g = self.range_and_rate(sat_state, eph, time);
+                                sc.geo.push((c.sat, c.iode, g));
+                                g
+                            }
+                        };
+                        (eph, g)
                     });
-                    geo.push((c.sat, c.iode, g));
-                    g
+                    last = Some((c.sat, c.iode, f));
+                    f
                 }
+            };
+            let Some((eph, g)) = found else {
+                continue;
             };
             let Some((range_clock_m, range_rate_m_s)) = g else {
                 continue;
@@ -432,7 +620,7 @@ impl VrsGenerator {
             let mut o = SignalObs::empty(c.signal);
             o.pseudorange_m = c.code_m.map(|d| base_m + d);
             o.cnr_dbhz = self.opts.cnr_dbhz;
-            let key = (c.sat, c.signal);
+            let key = arc_key(c.sat, c.signal);
             match (c.phase_m, c.wavelength_m) {
                 (Some(d), Some(lam)) => {
                     let offset_m = self
@@ -446,53 +634,90 @@ impl VrsGenerator {
                     let level = if c.level == LevelStatus::Leveled {
                         LevelKey::Common
                     } else {
-                        LevelKey::Local(network.to_string(), c.ambiguities.clone())
+                        LevelKey::Local(
+                            network_key.clone(),
+                            makeups.get(c.makeup).cloned().unwrap_or_default(),
+                        )
                     };
-                    let prev = self.arcs.get(&key);
-                    let continues = prev.is_some_and(|a| {
-                        !c.slip
-                            && a.key == level
-                            && time - a.last > 0.0
-                            && time - a.last <= self.opts.max_gap_s
-                    });
-                    let start = match prev {
-                        Some(a) if continues => a.start,
-                        _ => time,
-                    };
-                    o.loss_of_lock = prev.is_some() && !continues;
-                    o.lock_s = Some(time - start);
-                    self.arcs.insert(
-                        key,
-                        VrsArc {
-                            start,
-                            last: time,
-                            key: level,
-                            last_phase_m: d,
-                            last_rate_m_s: c.phase_rate_m_s,
-                        },
-                    );
+                    let max_gap_s = self.opts.max_gap_s;
+                    match self.arcs.binary_search_by_key(&key, |a| a.0) {
+                        Ok(i) => {
+                            let a = &mut self.arcs[i].1;
+                            let goes_on = !c.slip
+                                && a.key == level
+                                && time - a.last > 0.0
+                                && time - a.last <= max_gap_s;
+                            let start = if goes_on { a.start } else { time };
+                            o.loss_of_lock = !goes_on;
+                            o.lock_s = Some(time - start);
+                            *a = VrsArc {
+                                start,
+                                last: time,
+                                key: level,
+                                last_phase_m: d,
+                                last_rate_m_s: c.phase_rate_m_s,
+                            };
+                        }
+                        Err(i) => {
+                            o.loss_of_lock = false;
+                            o.lock_s = Some(0.0);
+                            self.arcs.insert(
+                                i,
+                                (
+                                    key,
+                                    VrsArc {
+                                        start: time,
+                                        last: time,
+                                        key: level,
+                                        last_phase_m: d,
+                                        last_rate_m_s: c.phase_rate_m_s,
+                                    },
+                                ),
+                            );
+                        }
+                    }
                 }
                 _ => {
-                    self.arcs.remove(&key);
+                    if let Ok(i) = self.arcs.binary_search_by_key(&key, |a| a.0) {
+                        self.arcs.remove(i);
+                    }
                     o.doppler_hz = c.wavelength_m.map(|lam| -range_rate_m_s / lam);
                 }
             }
-            sats.entry(c.sat)
-                .or_insert_with(|| SatObs {
-                    sat: c.sat,
-                    glo_channel: None,
-                    signals: Vec::new(),
-                })
-                .signals
-                .push(o);
+            // The satellite's entry: the last one, else an earlier one (the
+            // corrections are sorted by satellite, but need not be), else
+            // a new one.
+            let at = match out.sats[..n].iter().rposition(|s| s.sat == c.sat) {
+                Some(i) => i,
+                None => {
+                    if n > 0 && out.sats[n - 1].sat > c.sat {
+                        sorted = false;
+                    }
+                    if n < out.sats.len() {
+                        let s = &mut out.sats[n];
+                        s.sat = c.sat;
+                        s.glo_channel = None;
+                        s.signals.clear();
+                    } else {
+                        out.sats.push(SatObs {
+                            sat: c.sat,
+                            glo_channel: None,
+                            signals: Vec::new(),
+                        });
+                    }
+                    n += 1;
+                    n - 1
+                }
+            };
+            out.sats[at].signals.push(o);
+        }
+        out.sats.truncate(n);
+        if !sorted {
+            // Satellites are distinct.
+            out.sats.sort_unstable_by_key(|s| s.sat);
         }
         // Arcs not seen for longer than the gap limit are forgotten.
         let max_gap = self.opts.max_gap_s;
-        self.arcs.retain(|_, a| time - a.last <= max_gap);
-        ObsEpoch {
-            time,
-            station_id: self.opts.station_id,
-            sats: sats.into_values().collect(),
-        }
+        self.arcs.retain(|(_, a)| time - a.last <= max_gap);
     }
 }

@@ -186,10 +186,81 @@ fn niell_interp(row: &[f64; 5], abs_lat_deg: f64) -> f64 {
     row[i] * (1.0 - f) + row[i + 1] * f
 }
 
-/// Marini's continued fraction normalised to 1 at zenith.
-fn marini(elevation_rad: f64, a: f64, b: f64, c: f64) -> f64 {
-    let s = elevation_rad.sin();
+/// Marini's continued fraction normalised to 1 at zenith, for the sine of
+/// the elevation.
+fn marini(sin_elevation: f64, a: f64, b: f64, c: f64) -> f64 {
+    let s = sin_elevation;
     (1.0 + a / (1.0 + b / (1.0 + c))) / (s + a / (s + b / (s + c)))
+}
+
+/// The Niell (1996) coefficients of one position, interpolated once by
+/// latitude ([`niell_mapping`] without its per-call work): per day of
+/// year [`Self::at_day`], then per elevation [`NiellDay::mapping`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NiellSite {
+    southern: bool,
+    height_m: f64,
+    hyd_avg: [f64; 3],
+    hyd_amp: [f64; 3],
+    wet: [f64; 3],
+}
+
+/// The Niell coefficients of one position and day of year.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NiellDay {
+    height_m: f64,
+    hyd: [f64; 3],
+    wet: [f64; 3],
+}
+
+impl NiellSite {
+    pub fn new(pos: Geodetic) -> NiellSite {
+        let lat_deg = pos.lat_rad.to_degrees();
+        let abs_lat = lat_deg.abs();
+        NiellSite {
+            southern: lat_deg < 0.0,
+            height_m: pos.height_m,
+            hyd_avg: [0, 1, 2].map(|k| niell_interp(&NIELL_HYD_AVG[k], abs_lat)),
+            hyd_amp: [0, 1, 2].map(|k| niell_interp(&NIELL_HYD_AMP[k], abs_lat)),
+            wet: [0, 1, 2].map(|k| niell_interp(&NIELL_WET[k], abs_lat)),
+        }
+    }
+
+    /// The coefficients at the fractional day of year `day_of_year` (see
+    /// [`niell_mapping`]).
+    pub fn at_day(&self, day_of_year: f64) -> NiellDay {
+        let season =
+            (day_of_year - NIELL_DOY_PHASE) / 365.25 + if self.southern { 0.5 } else { 0.0 };
+        let cos_season = (2.0 * PI * season).cos();
+        NiellDay {
+            height_m: self.height_m,
+            hyd: [0, 1, 2].map(|k| self.hyd_avg[k] - self.hyd_amp[k] * cos_season),
+            wet: self.wet,
+        }
+    }
+}
+
+impl NiellDay {
+    /// The mapping functions for an elevation given by its sine (zero for
+    /// elevations ≤ 0).
+    pub fn mapping(&self, sin_elevation: f64) -> Mapping {
+        if sin_elevation <= 0.0 {
+            return Mapping {
+                hydrostatic: 0.0,
+                wet: 0.0,
+            };
+        }
+        let s = sin_elevation;
+        let height_term = (1.0 / s - marini(s, NIELL_HEIGHT[0], NIELL_HEIGHT[1], NIELL_HEIGHT[2]))
+            * self.height_m
+            / 1e3;
+        let [ha, hb, hc] = self.hyd;
+        let [wa, wb, wc] = self.wet;
+        Mapping {
+            hydrostatic: marini(s, ha, hb, hc) + height_term,
+            wet: marini(s, wa, wb, wc),
+        }
+    }
 }
 
 /// Niell hydrostatic (with height correction) and wet mapping functions at
@@ -203,28 +274,9 @@ pub fn niell_mapping(pos: Geodetic, elevation_rad: f64, day_of_year: f64) -> Map
             wet: 0.0,
         };
     }
-    let lat_deg = pos.lat_rad.to_degrees();
-    let season = (day_of_year - NIELL_DOY_PHASE) / 365.25 + if lat_deg < 0.0 { 0.5 } else { 0.0 };
-    let cos_season = (2.0 * PI * season).cos();
-    let abs_lat = lat_deg.abs();
-    let hyd = |k: usize| {
-        niell_interp(&NIELL_HYD_AVG[k], abs_lat)
-            - niell_interp(&NIELL_HYD_AMP[k], abs_lat) * cos_season
-    };
-    let wet = |k: usize| niell_interp(&NIELL_WET[k], abs_lat);
-    let height_term = (1.0 / elevation_rad.sin()
-        - marini(
-            elevation_rad,
-            NIELL_HEIGHT[0],
-            NIELL_HEIGHT[1],
-            NIELL_HEIGHT[2],
-        ))
-        * pos.height_m
-        / 1e3;
-    Mapping {
-        hydrostatic: marini(elevation_rad, hyd(0), hyd(1), hyd(2)) + height_term,
-        wet: marini(elevation_rad, wet(0), wet(1), wet(2)),
-    }
+    NiellSite::new(pos)
+        .at_day(day_of_year)
+        .mapping(elevation_rad.sin())
 }
 
 /// Slant tropospheric delay, metres: Saastamoinen zenith delays under the
@@ -233,6 +285,46 @@ pub fn tropo_slant_m(pos: Geodetic, elevation_rad: f64, day_of_year: f64) -> f64
     let z = zenith_delays_m(pos);
     let m = niell_mapping(pos, elevation_rad, day_of_year);
     z.hydrostatic_m * m.hydrostatic + z.wet_m * m.wet
+}
+
+/// [`tropo_slant_m`] prepared for one position: the zenith delays and the
+/// Niell coefficients computed once ([`Self::at_day`], then
+/// [`TropoDay::slant_m`] per elevation).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TropoSite {
+    pub zenith: ZenithDelay,
+    pub niell: NiellSite,
+}
+
+/// [`TropoSite`] at one day of year.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TropoDay {
+    pub zenith: ZenithDelay,
+    pub niell: NiellDay,
+}
+
+impl TropoSite {
+    pub fn new(pos: Geodetic) -> TropoSite {
+        TropoSite {
+            zenith: zenith_delays_m(pos),
+            niell: NiellSite::new(pos),
+        }
+    }
+
+    pub fn at_day(&self, day_of_year: f64) -> TropoDay {
+        TropoDay {
+            zenith: self.zenith,
+            niell: self.niell.at_day(day_of_year),
+        }
+    }
+}
+
+impl TropoDay {
+    /// [`tropo_slant_m`] for an elevation given by its sine, metres.
+    pub fn slant_m(&self, sin_elevation: f64) -> f64 {
+        let m = self.niell.mapping(sin_elevation);
+        self.zenith.hydrostatic_m * m.hydrostatic + self.zenith.wet_m * m.wet
+    }
 }
 
 /// Fractional day of year of a GPST instant (1.0 = 1 January 00:00 GPST),
@@ -317,6 +409,30 @@ mod tests {
             last = m;
         }
         assert_eq!(tropo_slant_m(pos, -0.1, 77.0), 0.0);
+    }
+
+    #[test]
+    fn prepared_site_gives_the_slant_delay_of_each_call() {
+        for (lat, h) in [(41.3, 634.6), (-33.9, 20.0), (10.0, 3000.0), (80.0, 0.0)] {
+            let pos = Geodetic::from_degrees(lat, 1.9, h);
+            let site = TropoSite::new(pos);
+            for doy in [1.0, 77.3, 200.9, 365.5] {
+                let day = site.at_day(doy);
+                for el_deg in [-1.0f64, 0.0, 3.0, 10.0, 45.0, 90.0] {
+                    let el = el_deg.to_radians();
+                    let want = tropo_slant_m(pos, el, doy);
+                    let got = day.slant_m(el.sin());
+                    assert!(
+                        (got - want).abs() <= 1e-12,
+                        "{lat} {doy} {el_deg}: {got} {want}"
+                    );
+                }
+            }
+        }
+        // It can fail: another day gives another delay at 5°.
+        let site = TropoSite::new(Geodetic::from_degrees(60.0, 0.0, 0.0));
+        let s5 = 5f64.to_radians().sin();
+        assert!((site.at_day(28.0).slant_m(s5) - site.at_day(210.0).slant_m(s5)).abs() > 1e-3);
     }
 
     #[test]

@@ -108,6 +108,14 @@ impl BitWriter {
         BitWriter::default()
     }
 
+    /// A writer appending to `data` (from its end, a byte boundary):
+    /// [`Self::into_bytes`] gives `data` back with the fields after it, so
+    /// one buffer can take many messages without an allocation each.
+    pub fn append_to(data: Vec<u8>) -> BitWriter {
+        let bits = data.len() * 8;
+        BitWriter { data, bits }
+    }
+
     /// Bits written so far.
     pub fn len_bits(&self) -> usize {
         self.bits

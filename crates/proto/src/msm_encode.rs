@@ -16,11 +16,13 @@
 //! the multiple-message bit set on all but the last.
 
 use crate::bits::BitWriter;
+use crate::crc::crc24q;
 use crate::error::RtcmError;
-use crate::frame::encode_frame;
+use crate::frame::{MAX_PAYLOAD, PREAMBLE};
 use crate::msm::{lock_s_df402, lock_s_df407, msm_msg_type, MsmKind, RANGE_MS_M};
 use cnrtk_gnss::signal::{msm_id, wavelength_m};
-use cnrtk_gnss::{GpsTime, ObsEpoch, SatObs, SignalObs, System};
+use cnrtk_gnss::{GpsTime, ObsEpoch, SatObs, SignalCode, SignalObs, System};
+use std::cell::RefCell;
 
 /// Options of [`encode_msm`]; `Default` gives zeros and `false` everywhere.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -65,20 +67,32 @@ pub fn df402_of_lock_s(lock_s: f64) -> u8 {
 
 /// The largest DF407 indicator whose minimum lock time is at most `lock_s`.
 pub fn df407_of_lock_s(lock_s: f64) -> u16 {
-    // Binary search over the monotone table 0..=704.
-    let (mut lo, mut hi) = (0u16, 704u16);
-    if lock_s_df407(704).is_some_and(|v| v <= lock_s + 1e-9) {
+    let fits = |i: u16| lock_s_df407(i).is_some_and(|v| v <= lock_s + 1e-9);
+    if fits(704) {
         return 704;
     }
-    while hi - lo > 1 {
-        let mid = (lo + hi) / 2;
-        if lock_s_df407(mid).is_some_and(|v| v <= lock_s + 1e-9) {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
+    if !fits(0) {
+        return 0;
     }
-    lo
+    // The table (RTCM 10403.3 table 3.5-74): indicators 0..=63 are 1 ms
+    // apart; from 64 on, segment k ≥ 1 of 32 indicators covers 32·2^k to
+    // 63·2^k ms in steps of 2^k ms. A first guess from that, then the exact
+    // comparison with the table decides (a step or two at most).
+    let ms = (lock_s * 1000.0).max(0.0) as u64;
+    let guess = if ms < 64 {
+        ms
+    } else {
+        let k = u64::from(63 - (ms / 32).leading_zeros());
+        64 + 32 * (k - 1) + ((ms >> k) - 32).min(31)
+    };
+    let mut i = guess.min(703) as u16;
+    while i < 704 && fits(i + 1) {
+        i += 1;
+    }
+    while i > 0 && !fits(i) {
+        i -= 1;
+    }
+    i
 }
 
 /// The epoch field (30 bits) of `system` for GPS time `t`.
@@ -111,8 +125,9 @@ fn epoch_field(system: System, t: GpsTime) -> Result<u32, RtcmError> {
 }
 
 /// One signal cell ready to write, in field units.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Copy)]
 struct Cell {
+    sig_id: u8,
     fine_pr: i64,
     fine_cp: i64,
     lock: u16,
@@ -121,16 +136,17 @@ struct Cell {
     fine_rate: i64,
 }
 
-/// One satellite ready to write.
-#[derive(Debug, Clone)]
+/// One satellite ready to write; its cells are `cells_start..cells_end` of
+/// the encoder's cell list, ascending signal ID.
+#[derive(Debug, Clone, Copy)]
 struct SatRecord {
     id: u8,
     rough_int: u8,
     rough_mod: u16,
     ext_info: u8,
     rough_rate: i64,
-    /// (signal ID, cell), ascending signal ID.
-    cells: Vec<(u8, Cell)>,
+    cells_start: usize,
+    cells_end: usize,
 }
 
 /// Field layout of one MSM kind.
@@ -192,206 +208,404 @@ fn check_small(field: &'static str, v: u8, bits: u32) -> Result<u64, RtcmError> 
     Ok(u64::from(v))
 }
 
-/// Builds the satellite record of one satellite, or `None` if it has no
-/// range to send.
-fn sat_record(
+/// The MSM signal ID of `code`, remembered per (system, code) in `memo`
+/// ([`msm_id`] compares the code as text).
+fn memo_msm_id(
+    memo: &mut Vec<(System, SignalCode, Option<u8>)>,
     system: System,
-    s: &SatObs,
-    lay: &Layout,
-    opts: &MsmEncodeOptions,
-) -> Result<Option<SatRecord>, RtcmError> {
-    let id = msm_sat_id(system, s.sat.prn).ok_or(RtcmError::OutOfRange {
-        field: "MSM satellite id",
-        value: f64::from(s.sat.prn),
-    })?;
-    // Signals with an MSM ID and something to send, ascending ID.
-    let mut sigs: Vec<(u8, &SignalObs, Option<f64>)> = Vec::new();
-    for o in &s.signals {
-        if o.pseudorange_m.is_none() && o.phase_cycles.is_none() {
-            continue;
+    code: SignalCode,
+) -> Option<u8> {
+    if let Some(m) = memo.iter().find(|m| m.0 == system && m.1 == code) {
+        return m.2;
+    }
+    let id = msm_id(system, code);
+    memo.push((system, code, id));
+    id
+}
+
+/// The header fields every message of one (system, epoch) shares.
+struct Header {
+    msg_type: u16,
+    station_id: u16,
+    epoch_ms: u32,
+}
+
+/// Reusable working memory of the MSM encoder: satellite records, cells and
+/// message groups of the last call, kept so that encoding in the steady
+/// state allocates nothing ([`Self::encode_into`]). One per thread;
+/// [`encode_msm_into`] keeps one of its own per thread.
+#[derive(Debug, Clone, Default)]
+pub struct MsmEncoder {
+    recs: Vec<SatRecord>,
+    cells: Vec<Cell>,
+    /// Per satellite: (signal ID, index in `SatObs::signals`, wavelength).
+    sigs: Vec<(u8, usize, Option<f64>)>,
+    /// End (exclusive index into `recs`) of each message's satellites.
+    group_ends: Vec<usize>,
+    /// MSM signal IDs already looked up.
+    ids: Vec<(System, SignalCode, Option<u8>)>,
+}
+
+impl MsmEncoder {
+    pub fn new() -> MsmEncoder {
+        MsmEncoder::default()
+    }
+
+    /// Appends the MSM4 or MSM7 frames of `system` in `epoch` to `out`
+    /// (complete RTCM 3 frames, in order; see [`encode_msm`]) and gives
+    /// their number. On error nothing is appended.
+    pub fn encode_into(
+        &mut self,
+        epoch: &ObsEpoch,
+        system: System,
+        kind: MsmKind,
+        station_id: u16,
+        opts: &MsmEncodeOptions,
+        out: &mut Vec<u8>,
+    ) -> Result<usize, RtcmError> {
+        let start = out.len();
+        let r = self.encode_frames(epoch, system, kind, station_id, opts, out);
+        if r.is_err() {
+            out.truncate(start);
         }
-        let Some(sig_id) = msm_id(system, o.code) else {
-            if opts.skip_unsupported_signals {
+        r
+    }
+
+    fn encode_frames(
+        &mut self,
+        epoch: &ObsEpoch,
+        system: System,
+        kind: MsmKind,
+        station_id: u16,
+        opts: &MsmEncodeOptions,
+        out: &mut Vec<u8>,
+    ) -> Result<usize, RtcmError> {
+        let lay = layout(kind)?;
+        if station_id > 4095 {
+            return Err(RtcmError::OutOfRange {
+                field: "DF003 station id",
+                value: f64::from(station_id),
+            });
+        }
+        let epoch_ms = epoch_field(system, epoch.time)?;
+        self.recs.clear();
+        self.cells.clear();
+        for s in epoch.sats.iter().filter(|s| s.sat.system == system) {
+            if let Some(r) = self.sat_record(system, s, &lay, opts)? {
+                if self.recs.iter().any(|x| x.id == r.id) {
+                    return Err(RtcmError::BadField {
+                        msg_type: msm_msg_type(system, kind),
+                        field: "satellite",
+                        detail: format!("{} given twice", s.sat),
+                    });
+                }
+                self.recs.push(r);
+            }
+        }
+        // Satellite IDs are distinct (checked above).
+        self.recs.sort_unstable_by_key(|r| r.id);
+        // Group satellites so that satellites × signals ≤ 64 in each message.
+        self.group_ends.clear();
+        let mut group_len = 0usize;
+        let mut sig_mask = 0u32;
+        for (i, r) in self.recs.iter().enumerate() {
+            let mask_r = self.cells[r.cells_start..r.cells_end]
+                .iter()
+                .fold(0u32, |m, c| m | (1u32 << (32 - u32::from(c.sig_id))));
+            let union = sig_mask | mask_r;
+            if group_len > 0 && (group_len + 1) * union.count_ones() as usize > MAX_CELLS {
+                self.group_ends.push(i);
+                group_len = 0;
+                sig_mask = mask_r;
+            } else {
+                sig_mask = union;
+            }
+            group_len += 1;
+        }
+        if group_len > 0 {
+            self.group_ends.push(self.recs.len());
+        }
+        let head = Header {
+            msg_type: msm_msg_type(system, kind),
+            station_id,
+            epoch_ms,
+        };
+        let n = self.group_ends.len();
+        let mut from = 0;
+        for (gi, &to) in self.group_ends.iter().enumerate() {
+            let more = gi + 1 < n || opts.more_systems_follow;
+            // The frame (RTCM 10403.3 section 4) is written in place: header
+            // with the length filled in after the payload, then the CRC.
+            let frame_start = out.len();
+            out.extend_from_slice(&[PREAMBLE, 0, 0]);
+            let mut w = BitWriter::append_to(std::mem::take(out));
+            let written = write_message(
+                &mut w,
+                &head,
+                more,
+                &self.recs[from..to],
+                &self.cells,
+                &lay,
+                opts,
+            );
+            *out = w.into_bytes();
+            written?;
+            let len = out.len() - frame_start - 3;
+            if len > MAX_PAYLOAD {
+                return Err(RtcmError::PayloadTooLong { len });
+            }
+            out[frame_start + 1] = ((len >> 8) & 0x03) as u8;
+            out[frame_start + 2] = (len & 0xFF) as u8;
+            let crc = crc24q(&out[frame_start..]);
+            out.extend_from_slice(&[(crc >> 16) as u8, (crc >> 8) as u8, crc as u8]);
+            from = to;
+        }
+        Ok(n)
+    }
+
+    /// Builds the satellite record of one satellite (its cells appended to
+    /// `self.cells`), or `None` if it has no range to send.
+    fn sat_record(
+        &mut self,
+        system: System,
+        s: &SatObs,
+        lay: &Layout,
+        opts: &MsmEncodeOptions,
+    ) -> Result<Option<SatRecord>, RtcmError> {
+        let id = msm_sat_id(system, s.sat.prn).ok_or(RtcmError::OutOfRange {
+            field: "MSM satellite id",
+            value: f64::from(s.sat.prn),
+        })?;
+        // Signals with an MSM ID and something to send, ascending ID.
+        let sigs = &mut self.sigs;
+        sigs.clear();
+        for (k, o) in s.signals.iter().enumerate() {
+            if o.pseudorange_m.is_none() && o.phase_cycles.is_none() {
                 continue;
             }
-            return Err(RtcmError::BadField {
-                msg_type: 0,
-                field: "signal",
-                detail: format!("{} {} has no MSM signal ID", s.sat, o.code),
-            });
+            let Some(sig_id) = memo_msm_id(&mut self.ids, system, o.code) else {
+                if opts.skip_unsupported_signals {
+                    continue;
+                }
+                return Err(RtcmError::BadField {
+                    msg_type: 0,
+                    field: "signal",
+                    detail: format!("{} {} has no MSM signal ID", s.sat, o.code),
+                });
+            };
+            if sigs.iter().any(|(i, _, _)| *i == sig_id) {
+                return Err(RtcmError::BadField {
+                    msg_type: 0,
+                    field: "signal",
+                    detail: format!("{} {} given twice", s.sat, o.code),
+                });
+            }
+            let wl = wavelength_m(system, o.code, s.glo_channel);
+            if wl.is_none() && (o.phase_cycles.is_some() || o.doppler_hz.is_some()) {
+                return Err(RtcmError::BadField {
+                    msg_type: 0,
+                    field: "wavelength",
+                    detail: format!(
+                        "{} {}: no wavelength (GLONASS channel unknown?) for phase/Doppler",
+                        s.sat, o.code
+                    ),
+                });
+            }
+            sigs.push((sig_id, k, wl));
+        }
+        // Signal IDs are distinct (checked above).
+        sigs.sort_unstable_by_key(|(i, _, _)| *i);
+        let sig = |k: usize| &s.signals[k];
+        // Rough range: mean pseudorange, else mean phase range, in ms,
+        // rounded to 2^-10 ms (sums in ascending signal ID).
+        let mean = |f: &dyn Fn(&SignalObs, Option<f64>) -> Option<f64>| {
+            let (mut sum, mut n) = (0.0, 0usize);
+            for &(_, k, wl) in sigs.iter() {
+                if let Some(x) = f(sig(k), wl) {
+                    sum += x;
+                    n += 1;
+                }
+            }
+            (n > 0).then(|| sum / n as f64)
         };
-        if sigs.iter().any(|(i, _, _)| *i == sig_id) {
-            return Err(RtcmError::BadField {
-                msg_type: 0,
-                field: "signal",
-                detail: format!("{} {} given twice", s.sat, o.code),
-            });
-        }
-        let wl = wavelength_m(system, o.code, s.glo_channel);
-        if wl.is_none() && (o.phase_cycles.is_some() || o.doppler_hz.is_some()) {
-            return Err(RtcmError::BadField {
-                msg_type: 0,
-                field: "wavelength",
-                detail: format!(
-                    "{} {}: no wavelength (GLONASS channel unknown?) for phase/Doppler",
-                    s.sat, o.code
-                ),
-            });
-        }
-        sigs.push((sig_id, o, wl));
-    }
-    sigs.sort_by_key(|(i, _, _)| *i);
-    // Rough range: mean pseudorange, else mean phase range, in ms, rounded to 2^-10 ms.
-    let prs: Vec<f64> = sigs
-        .iter()
-        .filter_map(|(_, o, _)| o.pseudorange_m)
-        .collect();
-    let cps: Vec<f64> = sigs
-        .iter()
-        .filter_map(|(_, o, wl)| Some(o.phase_cycles? * (*wl)?))
-        .collect();
-    let base = if !prs.is_empty() { &prs } else { &cps };
-    if base.is_empty() {
-        return Ok(None);
-    }
-    let mean_m = base.iter().sum::<f64>() / base.len() as f64;
-    let rough_units = (mean_m / RANGE_MS_M * 1024.0).round();
-    if !(0.0..255.0 * 1024.0).contains(&rough_units) {
-        return Err(RtcmError::OutOfRange {
-            field: "DF397 rough range",
-            value: mean_m,
-        });
-    }
-    let rough_units = rough_units as u32;
-    let rough_ms = f64::from(rough_units) / 1024.0;
-    // Rough phase range rate: mean of −f_D·λ, whole m/s.
-    let rates: Vec<f64> = sigs
-        .iter()
-        .filter_map(|(_, o, wl)| Some(-o.doppler_hz? * (*wl)?))
-        .collect();
-    let rough_rate = if lay.rates && !rates.is_empty() {
-        let r = (rates.iter().sum::<f64>() / rates.len() as f64).round();
-        if r.abs() >= 8191.0 || !r.is_finite() {
+        let Some(mean_m) =
+            mean(&|o, _| o.pseudorange_m).or_else(|| mean(&|o, wl| Some(o.phase_cycles? * wl?)))
+        else {
+            return Ok(None);
+        };
+        let rough_units = (mean_m / RANGE_MS_M * 1024.0).round();
+        if !(0.0..255.0 * 1024.0).contains(&rough_units) {
             return Err(RtcmError::OutOfRange {
-                field: "DF399 rough phase range rate",
-                value: r,
+                field: "DF397 rough range",
+                value: mean_m,
             });
         }
-        Some(r)
-    } else {
-        None
-    };
-    let ext_info = if system == System::Glonass {
-        match s.glo_channel {
-            Some(c) if (-7..=6).contains(&c) => (c + 7) as u8,
-            Some(c) => {
-                return Err(RtcmError::OutOfRange {
-                    field: "GLONASS frequency channel",
-                    value: f64::from(c),
-                })
-            }
-            None => 15,
-        }
-    } else {
-        0
-    };
-    let mut cells = Vec::with_capacity(sigs.len());
-    for (sig_id, o, wl) in sigs {
-        let fine_pr = match o.pseudorange_m {
-            Some(pr) => fit(
-                if lay.extended {
-                    "DF405 fine pseudorange"
-                } else {
-                    "DF400 fine pseudorange"
-                },
-                pr / RANGE_MS_M - rough_ms,
-                lay.pr_p2,
-                lay.pr_bits,
-            )?,
-            None => sentinel(lay.pr_bits),
-        };
-        let fine_cp = match (o.phase_cycles, wl) {
-            (Some(cp), Some(wl)) => fit(
-                if lay.extended {
-                    "DF406 fine phase range"
-                } else {
-                    "DF401 fine phase range"
-                },
-                cp * wl / RANGE_MS_M - rough_ms,
-                lay.cp_p2,
-                lay.cp_bits,
-            )?,
-            _ => sentinel(lay.cp_bits),
-        };
-        let lock_s = if o.loss_of_lock {
-            0.0
-        } else {
-            o.lock_s.unwrap_or(0.0)
-        };
-        let lock = if lay.extended {
-            df407_of_lock_s(lock_s)
-        } else {
-            u16::from(df402_of_lock_s(lock_s))
-        };
-        let cnr = match o.cnr_dbhz {
-            Some(c) => {
-                let (steps, bits) = if lay.extended { (16.0, 10) } else { (1.0, 6) };
-                let x = (c * steps).round();
-                if !(0.0..f64::from(1u32 << bits)).contains(&x) {
+        let rough_units = rough_units as u32;
+        let rough_ms = f64::from(rough_units) / 1024.0;
+        // Rough phase range rate: mean of −f_D·λ, whole m/s.
+        let rough_rate = match mean(&|o, wl| Some(-o.doppler_hz? * wl?)) {
+            Some(mean_rate) if lay.rates => {
+                let r = mean_rate.round();
+                if r.abs() >= 8191.0 || !r.is_finite() {
                     return Err(RtcmError::OutOfRange {
-                        field: if lay.extended {
-                            "DF408 C/N0"
-                        } else {
-                            "DF403 C/N0"
-                        },
-                        value: c,
+                        field: "DF399 rough phase range rate",
+                        value: r,
                     });
                 }
-                x as u16
+                Some(r)
             }
-            None => 0,
+            _ => None,
         };
-        let fine_rate = match (rough_rate, o.doppler_hz, wl) {
-            (Some(rr), Some(d), Some(wl)) => {
-                let fine = -d * wl - rr;
-                let x = (fine * 1e4).round();
-                if !x.is_finite() || x.abs() >= 16_384.0 {
+        let ext_info = if system == System::Glonass {
+            match s.glo_channel {
+                Some(c) if (-7..=6).contains(&c) => (c + 7) as u8,
+                Some(c) => {
                     return Err(RtcmError::OutOfRange {
-                        field: "DF404 fine phase range rate",
-                        value: fine,
-                    });
+                        field: "GLONASS frequency channel",
+                        value: f64::from(c),
+                    })
                 }
-                x as i64
+                None => 15,
             }
-            _ => sentinel(15),
+        } else {
+            0
         };
-        cells.push((
-            sig_id,
-            Cell {
+        let cells_start = self.cells.len();
+        for &(sig_id, k, wl) in sigs.iter() {
+            let o = sig(k);
+            let fine_pr = match o.pseudorange_m {
+                Some(pr) => fit(
+                    if lay.extended {
+                        "DF405 fine pseudorange"
+                    } else {
+                        "DF400 fine pseudorange"
+                    },
+                    pr / RANGE_MS_M - rough_ms,
+                    lay.pr_p2,
+                    lay.pr_bits,
+                )?,
+                None => sentinel(lay.pr_bits),
+            };
+            let fine_cp = match (o.phase_cycles, wl) {
+                (Some(cp), Some(wl)) => fit(
+                    if lay.extended {
+                        "DF406 fine phase range"
+                    } else {
+                        "DF401 fine phase range"
+                    },
+                    cp * wl / RANGE_MS_M - rough_ms,
+                    lay.cp_p2,
+                    lay.cp_bits,
+                )?,
+                _ => sentinel(lay.cp_bits),
+            };
+            let lock_s = if o.loss_of_lock {
+                0.0
+            } else {
+                o.lock_s.unwrap_or(0.0)
+            };
+            let lock = if lay.extended {
+                df407_of_lock_s(lock_s)
+            } else {
+                u16::from(df402_of_lock_s(lock_s))
+            };
+            let cnr = match o.cnr_dbhz {
+                Some(c) => {
+                    let (steps, bits) = if lay.extended { (16.0, 10) } else { (1.0, 6) };
+                    let x = (c * steps).round();
+                    if !(0.0..f64::from(1u32 << bits)).contains(&x) {
+                        return Err(RtcmError::OutOfRange {
+                            field: if lay.extended {
+                                "DF408 C/N0"
+                            } else {
+                                "DF403 C/N0"
+                            },
+                            value: c,
+                        });
+                    }
+                    x as u16
+                }
+                None => 0,
+            };
+            let fine_rate = match (rough_rate, o.doppler_hz, wl) {
+                (Some(rr), Some(d), Some(wl)) => {
+                    let fine = -d * wl - rr;
+                    let x = (fine * 1e4).round();
+                    if !x.is_finite() || x.abs() >= 16_384.0 {
+                        return Err(RtcmError::OutOfRange {
+                            field: "DF404 fine phase range rate",
+                            value: fine,
+                        });
+                    }
+                    x as i64
+                }
+                _ => sentinel(15),
+            };
+            self.cells.push(Cell {
+                sig_id,
                 fine_pr,
                 fine_cp,
                 lock,
                 half: o.half_cycle,
                 cnr,
                 fine_rate,
-            },
-        ));
+            });
+        }
+        Ok(Some(SatRecord {
+            id,
+            rough_int: (rough_units / 1024) as u8,
+            rough_mod: (rough_units % 1024) as u16,
+            ext_info,
+            rough_rate: rough_rate.map_or(-8192, |r| r as i64),
+            cells_start,
+            cells_end: self.cells.len(),
+        }))
     }
-    Ok(Some(SatRecord {
-        id,
-        rough_int: (rough_units / 1024) as u8,
-        rough_mod: (rough_units % 1024) as u16,
-        ext_info,
-        rough_rate: rough_rate.map_or(-8192, |r| r as i64),
-        cells,
-    }))
+}
+
+thread_local! {
+    /// The working memory of [`encode_msm_into`] on this thread.
+    static ENCODER: RefCell<MsmEncoder> = RefCell::new(MsmEncoder::new());
+}
+
+/// As [`encode_msm`], the frames appended to `out` (nothing on error), with
+/// no allocation in the steady state (a per-thread [`MsmEncoder`]; `out`
+/// grows only when it has to). Gives the number of frames.
+pub fn encode_msm_into(
+    epoch: &ObsEpoch,
+    system: System,
+    kind: MsmKind,
+    station_id: u16,
+    opts: &MsmEncodeOptions,
+    out: &mut Vec<u8>,
+) -> Result<usize, RtcmError> {
+    ENCODER.with(|e| match e.try_borrow_mut() {
+        Ok(mut e) => e.encode_into(epoch, system, kind, station_id, opts, out),
+        // Only reachable through re-entry on this thread: a fresh encoder.
+        Err(_) => MsmEncoder::new().encode_into(epoch, system, kind, station_id, opts, out),
+    })
+}
+
+/// The frames of a buffer written by [`encode_msm_into`] (complete, in order).
+fn split_frames(bytes: &[u8]) -> impl Iterator<Item = &[u8]> {
+    let mut rest = bytes;
+    std::iter::from_fn(move || {
+        if rest.len() < 6 {
+            return None;
+        }
+        let len = (usize::from(rest[1] & 0x03) << 8) | usize::from(rest[2]);
+        let (frame, tail) = rest.split_at((len + 6).min(rest.len()));
+        rest = tail;
+        Some(frame)
+    })
 }
 
 /// Encodes the observations of `system` in `epoch` as MSM4 or MSM7 frames
 /// (complete RTCM 3 frames, in order). More than 64 cells are split over
 /// several messages, the multiple-message bit set on all but the last (and
 /// on the last too when `opts.more_systems_follow`). An epoch without
-/// satellites of `system` gives no message.
+/// satellites of `system` gives no message. [`encode_msm_into`] appends
+/// the same frames to a buffer instead.
 pub fn encode_msm(
     epoch: &ObsEpoch,
     system: System,
@@ -399,10 +613,9 @@ pub fn encode_msm(
     station_id: u16,
     opts: &MsmEncodeOptions,
 ) -> Result<Vec<Vec<u8>>, RtcmError> {
-    encode_msm_payloads(epoch, system, kind, station_id, opts)?
-        .iter()
-        .map(|p| encode_frame(p))
-        .collect()
+    let mut buf = Vec::new();
+    encode_msm_into(epoch, system, kind, station_id, opts, &mut buf)?;
+    Ok(split_frames(&buf).map(<[u8]>::to_vec).collect())
 }
 
 /// As [`encode_msm`], giving the payloads instead of frames.
@@ -413,74 +626,25 @@ pub fn encode_msm_payloads(
     station_id: u16,
     opts: &MsmEncodeOptions,
 ) -> Result<Vec<Vec<u8>>, RtcmError> {
-    let lay = layout(kind)?;
-    if station_id > 4095 {
-        return Err(RtcmError::OutOfRange {
-            field: "DF003 station id",
-            value: f64::from(station_id),
-        });
-    }
-    let epoch_ms = epoch_field(system, epoch.time)?;
-    let mut recs: Vec<SatRecord> = Vec::new();
-    for s in epoch.sats.iter().filter(|s| s.sat.system == system) {
-        if let Some(r) = sat_record(system, s, &lay, opts)? {
-            if recs.iter().any(|x| x.id == r.id) {
-                return Err(RtcmError::BadField {
-                    msg_type: msm_msg_type(system, kind),
-                    field: "satellite",
-                    detail: format!("{} given twice", s.sat),
-                });
-            }
-            recs.push(r);
-        }
-    }
-    recs.sort_by_key(|r| r.id);
-    // Group satellites so that satellites × signals ≤ 64 in each message.
-    let mut groups: Vec<Vec<&SatRecord>> = Vec::new();
-    let mut current: Vec<&SatRecord> = Vec::new();
-    let mut sig_mask = 0u32;
-    for r in &recs {
-        let mask_r = r
-            .cells
-            .iter()
-            .fold(0u32, |m, (id, _)| m | (1u32 << (32 - u32::from(*id))));
-        let union = sig_mask | mask_r;
-        if !current.is_empty() && (current.len() + 1) * union.count_ones() as usize > MAX_CELLS {
-            groups.push(std::mem::take(&mut current));
-            sig_mask = mask_r;
-        } else {
-            sig_mask = union;
-        }
-        current.push(r);
-    }
-    if !current.is_empty() {
-        groups.push(current);
-    }
-    let n = groups.len();
-    let msg_type = msm_msg_type(system, kind);
-    let mut out = Vec::with_capacity(n);
-    for (gi, group) in groups.iter().enumerate() {
-        let more = gi + 1 < n || opts.more_systems_follow;
-        out.push(write_message(
-            msg_type, station_id, epoch_ms, more, group, &lay, opts,
-        )?);
-    }
-    Ok(out)
+    let mut buf = Vec::new();
+    encode_msm_into(epoch, system, kind, station_id, opts, &mut buf)?;
+    Ok(split_frames(&buf)
+        .map(|f| f[3..f.len() - 3].to_vec())
+        .collect())
 }
 
 fn write_message(
-    msg_type: u16,
-    station_id: u16,
-    epoch_ms: u32,
+    w: &mut BitWriter,
+    head: &Header,
     more: bool,
-    sats: &[&SatRecord],
+    sats: &[SatRecord],
+    cells: &[Cell],
     lay: &Layout,
     opts: &MsmEncodeOptions,
-) -> Result<Vec<u8>, RtcmError> {
-    let mut w = BitWriter::new();
-    w.u(12, u64::from(msg_type));
-    w.u(12, u64::from(station_id));
-    w.u(30, u64::from(epoch_ms));
+) -> Result<(), RtcmError> {
+    w.u(12, u64::from(head.msg_type));
+    w.u(12, u64::from(head.station_id));
+    w.u(30, u64::from(head.epoch_ms));
     w.flag(more);
     w.u(3, check_small("DF409 IODS", opts.iods, 3)?);
     w.u(7, 0);
@@ -497,28 +661,26 @@ fn write_message(
         3,
         check_small("DF418 smoothing interval", opts.smoothing_interval, 3)?,
     );
+    let cells_of = |s: &SatRecord| &cells[s.cells_start..s.cells_end];
     let sat_mask = sats
         .iter()
         .fold(0u64, |m, s| m | (1u64 << (64 - u32::from(s.id))));
     let sig_mask = sats
         .iter()
-        .flat_map(|s| s.cells.iter())
-        .fold(0u32, |m, (id, _)| m | (1u32 << (32 - u32::from(*id))));
+        .flat_map(|s| cells_of(s).iter())
+        .fold(0u32, |m, c| m | (1u32 << (32 - u32::from(c.sig_id))));
     w.u(64, sat_mask);
     w.u(32, u64::from(sig_mask));
-    let sig_ids: Vec<u8> = (1..=32u8)
-        .filter(|i| sig_mask >> (32 - u32::from(*i)) & 1 == 1)
-        .collect();
-    let mut cells: Vec<&Cell> = Vec::new();
+    // Cell mask: per satellite, per signal of the message (ascending ID),
+    // whether the satellite has it; its cells are in that order.
     for s in sats {
-        for id in &sig_ids {
-            let c = s.cells.iter().find(|(i, _)| i == id);
-            w.flag(c.is_some());
-            if let Some((_, c)) = c {
-                cells.push(c);
-            }
+        let mut own = cells_of(s).iter().peekable();
+        for id in (1..=32u8).filter(|i| sig_mask >> (32 - u32::from(*i)) & 1 == 1) {
+            let has = own.next_if(|c| c.sig_id == id).is_some();
+            w.flag(has);
         }
     }
+    let all_cells = || sats.iter().flat_map(|s| cells_of(s).iter());
     for s in sats {
         w.u(8, u64::from(s.rough_int));
     }
@@ -535,27 +697,27 @@ fn write_message(
             w.i(14, s.rough_rate);
         }
     }
-    for c in &cells {
+    for c in all_cells() {
         w.i(lay.pr_bits, c.fine_pr);
     }
-    for c in &cells {
+    for c in all_cells() {
         w.i(lay.cp_bits, c.fine_cp);
     }
-    for c in &cells {
+    for c in all_cells() {
         w.u(if lay.extended { 10 } else { 4 }, u64::from(c.lock));
     }
-    for c in &cells {
+    for c in all_cells() {
         w.flag(c.half);
     }
-    for c in &cells {
+    for c in all_cells() {
         w.u(if lay.extended { 10 } else { 6 }, u64::from(c.cnr));
     }
     if lay.rates {
-        for c in &cells {
+        for c in all_cells() {
             w.i(15, c.fine_rate);
         }
     }
-    Ok(w.into_bytes())
+    Ok(())
 }
 
 /// Phase–range difference beyond which [`PhaseAligner`] starts a new arc,
@@ -635,6 +797,29 @@ mod tests {
         assert_eq!(df402_of_lock_s(1e9), 15);
         assert_eq!(df407_of_lock_s(1e9), 704);
         assert_eq!(df402_of_lock_s(0.031), 0);
+    }
+
+    #[test]
+    fn df407_indicator_is_the_largest_whose_lock_time_fits() {
+        let by_search = |lock_s: f64| {
+            (0..=704u16)
+                .rev()
+                .find(|&i| lock_s_df407(i).is_some_and(|v| v <= lock_s + 1e-9))
+                .unwrap_or(0)
+        };
+        let mut lock_s = 0.0;
+        while lock_s < 80_000.0 {
+            assert_eq!(df407_of_lock_s(lock_s), by_search(lock_s), "{lock_s}");
+            lock_s = lock_s * 1.013 + 0.000_7;
+        }
+        for i in 0..=704u16 {
+            let s = lock_s_df407(i).expect("defined");
+            for x in [s - 1e-6, s - 1e-10, s, s + 1e-10, s + 0.000_999] {
+                assert_eq!(df407_of_lock_s(x), by_search(x), "{x}");
+            }
+        }
+        assert_eq!(df407_of_lock_s(-1.0), 0);
+        assert_eq!(df407_of_lock_s(f64::NAN), 0);
     }
 
     #[test]
