@@ -776,7 +776,8 @@ fn main() -> anyhow::Result<()> {
         ))
     });
     let up_result = up.join().map_err(|_| anyhow!("uploader panicked"))?;
-    let (own_cpu, engine_cpu_per_epoch_s, rss0, rss1, rss2, cpu0, cpu1, wall_s, connect_s, logs) = out?;
+    let (own_cpu, engine_cpu_per_epoch_s, rss0, rss1, rss2, cpu0, cpu1, wall_s, connect_s, logs) =
+        out?;
     up_result?;
     let completion = completion.lock().map_err(|_| anyhow!("lock"))?.clone();
     let measured: BTreeSet<u32> = completion.keys().copied().collect();

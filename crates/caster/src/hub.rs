@@ -15,7 +15,9 @@
 //! whose socket cannot take the whole epoch is handed the rest, and the
 //! epochs after it (a bounded queue that drops the oldest whole epochs), for
 //! its own task to finish within the lag limit — it never holds up the
-//! others.
+//! others. From [`FANOUT_MIN_ROVERS`] relay rovers on, one epoch's writes
+//! are shared between the publisher and helper threads, one per further
+//! core, in chunks taken from one counter.
 
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -28,6 +30,13 @@ use tokio::sync::{broadcast, Notify};
 use crate::batch::{format_index, Batch};
 use crate::config::MsmFormat;
 use crate::session::SessionInfo;
+
+/// Relay rovers of a station from which one epoch's writes are spread
+/// over the cores ([`crate::fanout`]); fewer are written by the publisher
+/// alone.
+const FANOUT_MIN_ROVERS: usize = 512;
+/// Relay rovers a writing thread takes at a time.
+const FANOUT_CHUNK: usize = 64;
 
 /// Counters of one station (monotonic except `up`).
 #[derive(Debug, Default)]
@@ -295,16 +304,24 @@ impl StationHandle {
         let batch = Arc::new(batch);
         let mut written = 0u64;
         if let Ok(relay) = self.relay.lock() {
-            for slot in relay.iter() {
-                match slot.offer(&batch, self.queue_epochs) {
-                    Offer::Sent(n) => {
-                        slot.info.bytes.fetch_add(n as u64, Ordering::Relaxed);
-                        written += n as u64;
+            // Many rovers: the writes are spread over the cores.
+            let threads = if relay.len() >= FANOUT_MIN_ROVERS {
+                crate::fanout::default_threads()
+            } else {
+                1
+            };
+            let counts =
+                crate::fanout::for_each(&relay, threads, FANOUT_CHUNK, |slot, n: &mut u64| {
+                    match slot.offer(&batch, self.queue_epochs) {
+                        Offer::Sent(k) => {
+                            slot.info.bytes.fetch_add(k as u64, Ordering::Relaxed);
+                            *n += k as u64;
+                        }
+                        Offer::Queued(k) => *n += k as u64,
+                        Offer::Closed => {}
                     }
-                    Offer::Queued(n) => written += n as u64,
-                    Offer::Closed => {}
-                }
-            }
+                });
+            written = counts.iter().sum();
         }
         self.stats.relay_bytes.fetch_add(written, Ordering::Relaxed);
         // No receivers is not an error: nobody listens right now.

@@ -52,11 +52,11 @@ use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
 use cnrtk_engine::snapshot::{LevelStatus, Snapshot};
-use cnrtk_engine::vrs::{VrsGenerator, VrsOptions};
+use cnrtk_engine::vrs::{VrsBuffers, VrsGenerator, VrsOptions};
 use cnrtk_gnss::coord::{ecef_to_geodetic, geodetic_to_ecef, Geodetic};
 use cnrtk_gnss::{ObsEpoch, System};
 use cnrtk_proto::msm::MsmKind;
-use cnrtk_proto::msm_encode::{encode_msm, MsmEncodeOptions};
+use cnrtk_proto::msm_encode::{encode_msm_into, MsmEncodeOptions};
 use cnrtk_proto::ntrip::{self, NtripRequest, NtripVersion, Reply, Role};
 use cnrtk_proto::station::{encode_frame_of, ReceiverAntenna, StationArp, StationMessage};
 use serde_json::{json, Value};
@@ -400,28 +400,30 @@ pub fn encode_epoch(epoch: &ObsEpoch, format: MsmFormat, out: &mut Vec<u8>) -> u
         MsmFormat::Msm7 => MsmKind::Msm7,
         MsmFormat::Msm4 => MsmKind::Msm4,
     };
-    let mut systems: Vec<System> = epoch
-        .sats
-        .iter()
-        .map(|s| s.sat.system)
-        .filter(|s| *s != System::Glonass)
-        .collect();
-    systems.dedup();
-    let last = systems.len().saturating_sub(1);
+    // The epoch's systems in order, once each (no allocation).
+    let systems = || {
+        let mut last = None;
+        epoch
+            .sats
+            .iter()
+            .map(|s| s.sat.system)
+            .filter(|s| *s != System::Glonass)
+            .filter(move |s| {
+                let new = last != Some(*s);
+                last = Some(*s);
+                new
+            })
+    };
+    let count = systems().count();
     let mut errors = 0;
-    for (k, system) in systems.into_iter().enumerate() {
+    for (k, system) in systems().enumerate() {
         let opts = MsmEncodeOptions {
-            more_systems_follow: k < last,
+            more_systems_follow: k + 1 < count,
             skip_unsupported_signals: true,
             ..MsmEncodeOptions::default()
         };
-        match encode_msm(epoch, system, kind, epoch.station_id, &opts) {
-            Ok(frames) => {
-                for f in frames {
-                    out.extend_from_slice(&f);
-                }
-            }
-            Err(_) => errors += 1,
+        if encode_msm_into(epoch, system, kind, epoch.station_id, &opts, out).is_err() {
+            errors += 1;
         }
     }
     errors
@@ -555,12 +557,14 @@ pub(crate) struct VrsSlot {
     wake: Notify,
 }
 
-/// What one worker thread counted over one epoch's rovers.
+/// What one worker thread counted over one epoch's rovers, and its
+/// scratch buffers for the virtual epochs (reused from rover to rover).
 #[derive(Debug, Default)]
 struct Tally {
     epochs: u64,
     bytes: u64,
     delays: Vec<Duration>,
+    bufs: VrsBuffers,
 }
 
 impl Tally {
@@ -730,18 +734,21 @@ impl VrsSlot {
             st.network = Some(target.clone());
         }
         st.pinned = pinned;
-        let epoch =
-            match st
-                .generator
-                .epoch_with(&p.snapshot, &target, latest, &p.store, &p.geometry)
-            {
-                Ok(e) => e,
-                Err(e) => {
-                    inc(&book.synthesis_errors);
-                    debug!(network = %target, error = %e, "no virtual epoch");
-                    return;
-                }
-            };
+        let epoch = match st.generator.epoch_into(
+            &p.snapshot,
+            &target,
+            latest,
+            &p.store,
+            &p.geometry,
+            &mut tally.bufs,
+        ) {
+            Ok(e) => e,
+            Err(e) => {
+                inc(&book.synthesis_errors);
+                debug!(network = %target, error = %e, "no virtual epoch");
+                return;
+            }
+        };
         st.frames.clear();
         let has_gal = epoch.sats.iter().any(|s| s.sat.system == System::Galileo);
         let arp_due = st
@@ -753,7 +760,7 @@ impl VrsSlot {
             st.frames.extend_from_slice(&frames);
             st.last_arp = Some(now);
         }
-        let errors = encode_epoch(&epoch, plan.format, &mut st.frames);
+        let errors = encode_epoch(epoch, plan.format, &mut st.frames);
         if errors > 0 {
             book.encode_errors
                 .fetch_add(u64::from(errors), Ordering::Relaxed);
@@ -811,6 +818,11 @@ impl VrsSlot {
                     if let Some(p) = st.gga.push(&buf[..n], metrics) {
                         st.latest = p;
                     }
+                    // A short read drained the socket: no second call to
+                    // learn that it is empty.
+                    if n < buf.len() {
+                        break;
+                    }
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
                 Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
@@ -860,6 +872,7 @@ impl VrsSlot {
             epochs: 1,
             bytes: rest.len() as u64,
             delays: vec![processed_at.elapsed()],
+            ..Tally::default()
         }
         .flush(book, metrics);
         Ok(())
