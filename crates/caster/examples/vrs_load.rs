@@ -12,10 +12,11 @@
 //! epoch (p50/p99 over the epochs) and the resident memory added per
 //! rover. This is the CPU part of the load; sockets are not involved.
 //! The path measured is the fastest: `VrsGenerator::epoch_into` with one
-//! `VrsBuffers` for all rovers and `msm_encode::encode_msm_into` appending
-//! to one reused buffer (no allocation per rover-epoch in the steady
-//! state). `--with` measures `VrsGenerator::epoch_with` and the caster's
-//! `encode_epoch` instead, `--unshared` the old path (`VrsGenerator::epoch`,
+//! `VrsBuffers` for all rovers and the caster's `encode_epoch`
+//! (`msm_encode::encode_msm_into`) appending to one reused buffer, as
+//! cnrtkd's epoch server does (no allocation per rover-epoch in the steady
+//! state). `--with` measures the allocating `VrsGenerator::epoch_with`
+//! instead, `--unshared` the old path (`VrsGenerator::epoch`,
 //! everything per rover). `--digest` adds an FNV-1a digest of every byte
 //! served (to compare paths; it costs some CPU), `--dump=FILE` writes
 //! every rover-epoch's bytes (u32 LE length, bytes).
@@ -32,9 +33,6 @@ use cnrtk_engine::interp::InterpOptions;
 use cnrtk_engine::snapshot::{LevelStatus, Snapshot};
 use cnrtk_engine::vrs::{VrsBuffers, VrsGenerator, VrsOptions};
 use cnrtk_gnss::coord::{ecef_to_geodetic, enu_to_ecef};
-use cnrtk_gnss::{ObsEpoch, System};
-use cnrtk_proto::msm::MsmKind;
-use cnrtk_proto::msm_encode::{encode_msm_into, MsmEncodeOptions};
 use cnrtk_tools::pipeline::Recorded;
 
 fn rss_kib() -> u64 {
@@ -54,39 +52,6 @@ fn fnv1a(mut h: u64, bytes: &[u8]) -> u64 {
         h = (h ^ u64::from(b)).wrapping_mul(FNV_PRIME);
     }
     h
-}
-
-/// The caster's `encode_epoch` (MSM of every system but GLONASS, the
-/// multiple-message bit on all but the last system) appending with
-/// `encode_msm_into`: the body proposed for `cnrtk_caster::vrs::encode_epoch`.
-fn encode_epoch_into(epoch: &ObsEpoch, kind: MsmKind, out: &mut Vec<u8>) -> u32 {
-    // The satellites are sorted by system: each system once, in order.
-    let systems = || {
-        let mut last = None;
-        epoch
-            .sats
-            .iter()
-            .map(|s| s.sat.system)
-            .filter(|s| *s != System::Glonass)
-            .filter(move |s| {
-                let new = last != Some(*s);
-                last = Some(*s);
-                new
-            })
-    };
-    let count = systems().count();
-    let mut errors = 0;
-    for (k, system) in systems().enumerate() {
-        let opts = MsmEncodeOptions {
-            more_systems_follow: k + 1 < count,
-            skip_unsupported_signals: true,
-            ..MsmEncodeOptions::default()
-        };
-        if encode_msm_into(epoch, system, kind, epoch.station_id, &opts, out).is_err() {
-            errors += 1;
-        }
-    }
-    errors
 }
 
 fn main() -> anyhow::Result<()> {
@@ -173,7 +138,7 @@ fn main() -> anyhow::Result<()> {
                 }
             } else if let Ok(epoch) = g.epoch_into(snap, "N1", user, &store, &shared, &mut bufs) {
                 sats += epoch.sats.len();
-                encode_epoch_into(epoch, MsmKind::Msm7, &mut buf);
+                encode_epoch(epoch, MsmFormat::Msm7, &mut buf);
             }
             bytes += buf.len();
             if with_digest {
