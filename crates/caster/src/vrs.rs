@@ -65,7 +65,7 @@ use std::io::{Read as _, Write as _};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
 use tokio::sync::Notify;
-use tracing::{debug, info, warn};
+use tracing::{debug, error, info, warn};
 
 use crate::config::{MountKind, MsmFormat};
 use crate::coverage::{Coverage, NetworkSelector, Selection};
@@ -484,6 +484,8 @@ enum End {
     OutsideCoverage,
     Lagging,
     EngineStopped,
+    /// Serving the rover's epoch panicked (a bug): only this rover is ended.
+    Internal,
 }
 
 impl End {
@@ -495,6 +497,7 @@ impl End {
             End::OutsideCoverage => "position outside coverage",
             End::Lagging => "rover lagging",
             End::EngineStopped => "network engine stopped",
+            End::Internal => "internal error while serving the rover",
         }
     }
 }
@@ -802,6 +805,21 @@ impl VrsSlot {
         }
     }
 
+    /// [`Self::serve_epoch`], with a panic (a bug) ending this rover's
+    /// session only: the epoch server and the other rovers go on.
+    fn serve_epoch_guarded(&self, ctx: &EpochCtx<'_>, tally: &mut Tally) {
+        let served = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            self.serve_epoch(ctx, tally)
+        }));
+        if served.is_err() {
+            self.span.in_scope(|| {
+                error!("serving a vrs rover's epoch failed (internal error): session ended")
+            });
+            let mut st = lock(&self.state);
+            self.end(&mut st, End::Internal);
+        }
+    }
+
     /// Takes the GGA lines the rover sent since the last epoch (non-blocking
     /// reads, at most [`GGA_READ_MAX`] bytes an epoch: a rover that sends
     /// more is slowed by TCP, never read without end). Rover sessions read
@@ -896,7 +914,7 @@ impl VrsBook {
         let slots = self.slots();
         let ctx = EpochCtx::new(engine, metrics, p);
         let tallies = crate::fanout::for_each(&slots, threads, SERVE_CHUNK, |slot, tally| {
-            slot.serve_epoch(&ctx, tally)
+            slot.serve_epoch_guarded(&ctx, tally)
         });
         for t in tallies {
             t.flush(self, metrics);
@@ -1186,7 +1204,7 @@ pub(crate) async fn serve(
     if let Some(p) = engine.latest() {
         let ctx = EpochCtx::new(&engine, &metrics, &p);
         let mut tally = Tally::default();
-        slot.serve_epoch(&ctx, &mut tally);
+        slot.serve_epoch_guarded(&ctx, &mut tally);
         tally.flush(book, &metrics);
     }
     // The epoch server reads the rover's GGA lines before each epoch; while
