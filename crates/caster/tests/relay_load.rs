@@ -1,7 +1,9 @@
-//! A small load run (the operator's tool is `examples/load.rs`): 200 NTRIP
+//! Small load runs (the operator's tool is `examples/load.rs`): 200 NTRIP
 //! 1.0 rovers on one relay mount each receive every byte of a real stream
 //! while one rover that never reads is disconnected for lagging, without
-//! holding the others back.
+//! holding the others back; the same with 600 rovers, where the station's
+//! publisher shares each epoch's writes with helper threads (from 512
+//! relay rovers on, `src/fanout.rs`).
 
 mod support;
 
@@ -11,8 +13,9 @@ use support::*;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpSocket, TcpStream};
 
-const ROVERS: usize = 200;
 const EPOCHS: usize = 80;
+/// Relay rovers from which the publisher fans the writes out (`src/hub.rs`).
+const FANOUT_ROVERS: usize = 600;
 
 async fn rover(addr: std::net::SocketAddr, stalled: bool) -> TcpStream {
     let sock = TcpSocket::new_v4().expect("socket");
@@ -32,6 +35,30 @@ async fn rover(addr: std::net::SocketAddr, stalled: bool) -> TcpStream {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn two_hundred_rovers_get_every_byte_and_a_stalled_rover_is_dropped() {
+    every_byte_and_stalled_rover_dropped(200).await;
+}
+
+/// The soft limit of open files of this process (`/proc/self/limits`).
+fn open_file_limit() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/self/limits").ok()?;
+    let line = text.lines().find(|l| l.starts_with("Max open files"))?;
+    line.split_whitespace().nth(3)?.parse().ok()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn six_hundred_rovers_written_by_the_fanned_out_publisher_get_every_byte() {
+    // Both ends of every connection are in this process, beside the other
+    // tests of the file.
+    let need = 4 * (FANOUT_ROVERS as u64 + 200);
+    match open_file_limit() {
+        Some(n) if n >= need => every_byte_and_stalled_rover_dropped(FANOUT_ROVERS).await,
+        other => eprintln!(
+            "SKIPPED: {FANOUT_ROVERS} relay rovers need about {need} open files, the limit is {other:?} (raise `ulimit -n`)"
+        ),
+    }
+}
+
+async fn every_byte_and_stalled_rover_dropped(rovers: usize) {
     let file = std::fs::read(stream_file()).expect("recording (CNRTK_DATA)");
     let (writes, _, _) = recording_writes(&file);
     let epochs: Vec<Vec<u8>> = writes[1..=EPOCHS].to_vec();
@@ -62,7 +89,7 @@ mounts = ["LOAD"]
     );
     let caster = TestCaster::start(&toml, &[("UP_PW", "up")]).await;
     let mut readers = tokio::task::JoinSet::new();
-    for _ in 0..ROVERS {
+    for _ in 0..rovers {
         let mut s = rover(caster.ntrip, false).await;
         let n = expected.len();
         readers.spawn(async move {
@@ -79,7 +106,7 @@ mounts = ["LOAD"]
     }
     let _stalled = rover(caster.ntrip, true).await;
     caster
-        .wait_metric("cnrtk_rovers{mount=\"LOAD\"}", |v| v == (ROVERS + 1) as f64)
+        .wait_metric("cnrtk_rovers{mount=\"LOAD\"}", |v| v == (rovers + 1) as f64)
         .await;
     let mut up = upload_v1(caster.ntrip, "SRC", "up").await.expect("upload");
     for e in &epochs {
@@ -97,7 +124,7 @@ mounts = ["LOAD"]
         );
         complete += 1;
     }
-    assert_eq!(complete, ROVERS);
+    assert_eq!(complete, rovers);
     caster
         .wait_metric("cnrtk_rover_lag_disconnects_total", |v| v == 1.0)
         .await;
