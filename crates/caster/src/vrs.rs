@@ -181,11 +181,6 @@ impl VrsBook {
         lock(&self.live).values().cloned().collect()
     }
 
-    /// `vrs` rovers being served now.
-    pub fn live_sessions(&self) -> usize {
-        lock(&self.live).len()
-    }
-
     /// The live `vrs` rovers (for `/status`).
     pub fn sessions_json(&self) -> Value {
         Value::Array(
@@ -539,9 +534,9 @@ struct SlotState {
 }
 
 /// One `vrs` rover session as the epoch server sees it: its socket (shared
-/// with the session's task, which reads the GGA lines and finishes what
-/// the socket did not take at once), its latest position and its virtual
-/// station.
+/// with the session's task, which finishes what the socket did not take at
+/// once and reads the GGA lines while no epoch comes), its latest position
+/// and its virtual station.
 #[derive(Debug)]
 pub(crate) struct VrsSlot {
     /// Non-blocking, and no longer registered with the runtime: nothing
@@ -784,7 +779,15 @@ impl VrsSlot {
         };
         let sent = match (&self.stream).write(bytes) {
             Ok(n) => n,
-            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => 0,
+            // Full, or interrupted: the session's task writes it.
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::Interrupted
+                ) =>
+            {
+                0
+            }
             Err(_) => {
                 self.end(st, End::RoverClosed);
                 return;
