@@ -935,7 +935,7 @@ impl VrsBook {
 
 /// The newest published epoch for the epoch server, latest wins.
 #[derive(Debug, Default)]
-pub struct EpochSignal {
+pub(crate) struct EpochSignal {
     inbox: Mutex<(Option<Arc<Published>>, bool)>,
     ready: Condvar,
 }
@@ -943,13 +943,13 @@ pub struct EpochSignal {
 impl EpochSignal {
     /// Hands a newly published epoch to the server (replacing one it has
     /// not started yet).
-    pub fn offer(&self, p: Arc<Published>) {
+    pub(crate) fn offer(&self, p: Arc<Published>) {
         lock(&self.inbox).0 = Some(p);
         self.ready.notify_one();
     }
 
     /// The engine thread stopped: no more epochs.
-    pub fn stop(&self) {
+    pub(crate) fn stop(&self) {
         lock(&self.inbox).1 = true;
         self.ready.notify_one();
     }
@@ -971,7 +971,7 @@ impl EpochSignal {
 
 /// Stops an [`EpochSignal`] when dropped (held by the engine thread).
 #[derive(Debug)]
-pub struct StopOnDrop(pub Arc<EpochSignal>);
+pub(crate) struct StopOnDrop(pub(crate) Arc<EpochSignal>);
 
 impl Drop for StopOnDrop {
     fn drop(&mut self) {
@@ -1270,20 +1270,14 @@ async fn write_all_polled(stream: &std::net::TcpStream, mut bytes: &[u8]) -> std
     Ok(())
 }
 
-/// Ends a session that had not started its virtual station yet.
-async fn finish(
-    mut stream: TcpStream,
-    v2: bool,
-    end: End,
-    info: &SessionInfo,
-    span: &tracing::Span,
-) {
-    if v2 && end != End::RoverClosed {
-        let _ =
-            tokio::time::timeout(Duration::from_millis(500), stream.write_all(b"0\r\n\r\n")).await;
+/// Ends a session that had not started its virtual station yet: its
+/// socket leaves the runtime and ends as a served one does.
+async fn finish(stream: TcpStream, v2: bool, end: End, info: &SessionInfo, span: &tracing::Span) {
+    match stream.into_std() {
+        Ok(s) => finish_std(&s, v2, end, info, span).await,
+        // The socket is gone with the error; only the log is left.
+        Err(_) => log_end(end, info, span),
     }
-    let _ = tokio::time::timeout(Duration::from_millis(500), stream.shutdown()).await;
-    log_end(end, info, span);
 }
 
 /// Ends a served session: the last chunk of an NTRIP 2.0 stream, then the
