@@ -266,7 +266,7 @@ pub fn status(shared: &Shared) -> Value {
                 "peer": s.peer.to_string(),
                 "station": station,
                 "since_unix_ms": s.started_unix_ms,
-                "bytes_sent": s.bytes.load(Ordering::Relaxed),
+                "bytes_sent": s.bytes_sent(),
             })),
             SessionKind::Upload { station } => uploads.push(json!({
                 "station": station,

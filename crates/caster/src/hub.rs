@@ -20,7 +20,7 @@
 //! core, in chunks taken from one counter.
 
 use std::collections::{BTreeMap, VecDeque};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
 use std::sync::{Arc, Mutex, RwLock};
 use std::time::{SystemTime, UNIX_EPOCH};
 
@@ -29,7 +29,6 @@ use tokio::sync::{broadcast, Notify};
 
 use crate::batch::{format_index, Batch};
 use crate::config::MsmFormat;
-use crate::session::SessionInfo;
 
 /// Relay rovers of a station from which one epoch's writes are spread
 /// over the cores ([`crate::fanout`]); fewer are written by the publisher
@@ -89,12 +88,15 @@ enum Offer {
     Closed,
 }
 
+/// [`RelaySlot::state`]: the publisher writes into the socket itself.
+const FREE: u8 = 0;
+/// The rover's task is finishing earlier epochs: new ones queue.
+const BEHIND: u8 = 1;
+/// The socket failed or the session ended: nothing more is written.
+const CLOSED: u8 = 2;
+
 #[derive(Debug, Default)]
 struct SlotQueue {
-    /// The rover's task is finishing earlier epochs: new ones queue.
-    behind: bool,
-    /// The socket failed: nothing more is written.
-    closed: bool,
     /// Epochs with the offset already written (only the first may have one).
     queue: VecDeque<(Arc<Batch>, usize)>,
     /// Whole epochs dropped from a full queue, not yet counted.
@@ -102,16 +104,29 @@ struct SlotQueue {
 }
 
 /// One relay rover's socket as the station's publisher sees it.
+///
+/// What the publisher reads for a rover that keeps up — the state, the
+/// byte counter and the socket — is in the first cache line of the slot,
+/// so writing an epoch to it touches one line of the caster's memory
+/// (5,000 rovers' slots do not stay in the caches from one epoch to the
+/// next). The queue and its lock are used only by a rover that fell
+/// behind.
 #[derive(Debug)]
+#[repr(C, align(64))]
 pub struct RelaySlot {
-    pub stream: Arc<TcpStream>,
+    /// [`FREE`], [`BEHIND`] or [`CLOSED`]; set to `BEHIND` only by the
+    /// publisher, back to `FREE` only by the rover's task once its queue
+    /// is empty (after its last write).
+    state: AtomicU8,
     /// NTRIP 2.0: the chunked form of each batch.
     chunked: bool,
+    /// Bytes the publisher wrote into the socket.
+    sent: AtomicU64,
+    /// The rover's socket; the rover's task reads its GGA lines from it.
+    pub stream: TcpStream,
     inner: Mutex<SlotQueue>,
     /// Woken when epochs are queued or the socket failed.
     pub wake: Notify,
-    /// The rover's session: bytes written are counted there.
-    pub info: Arc<SessionInfo>,
 }
 
 /// The next thing a relay rover's task must do ([`RelaySlot::next`]).
@@ -126,13 +141,14 @@ pub enum SlotWork {
 }
 
 impl RelaySlot {
-    pub fn new(stream: Arc<TcpStream>, chunked: bool, info: Arc<SessionInfo>) -> RelaySlot {
+    pub fn new(stream: TcpStream, chunked: bool) -> RelaySlot {
         RelaySlot {
-            stream,
+            state: AtomicU8::new(FREE),
             chunked,
+            sent: AtomicU64::new(0),
+            stream,
             inner: Mutex::new(SlotQueue::default()),
             wake: Notify::new(),
-            info,
         }
     }
 
@@ -145,46 +161,68 @@ impl RelaySlot {
         }
     }
 
+    /// Bytes the publisher wrote into this rover's socket.
+    pub fn bytes_sent(&self) -> u64 {
+        self.sent.load(Ordering::Relaxed)
+    }
+
+    /// Bytes the publisher wrote, counted from zero again.
+    pub fn take_bytes_sent(&self) -> u64 {
+        self.sent.swap(0, Ordering::Relaxed)
+    }
+
     fn offer(&self, batch: &Arc<Batch>, max_queue: usize) -> Offer {
+        if self.state.load(Ordering::Acquire) == FREE {
+            let bytes = self.bytes_of(batch);
+            // One non-blocking `send` on the socket itself (the rover's
+            // task waits on the runtime's readiness only after it was
+            // handed a rest, and a `WouldBlock` there re-arms it).
+            let sent = match socket2::SockRef::from(&self.stream).send_with_flags(bytes, SEND_FLAGS)
+            {
+                Ok(n) => n,
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::Interrupted
+                    ) =>
+                {
+                    0
+                }
+                Err(_) => {
+                    self.close();
+                    self.wake.notify_one();
+                    return Offer::Closed;
+                }
+            };
+            self.sent.fetch_add(sent as u64, Ordering::Relaxed);
+            if sent == bytes.len() {
+                return Offer::Sent(sent);
+            }
+            return self.queue(batch, sent, max_queue);
+        }
+        self.queue(batch, 0, max_queue)
+    }
+
+    /// Queues (the rest of) an epoch for the rover's task.
+    fn queue(&self, batch: &Arc<Batch>, offset: usize, max_queue: usize) -> Offer {
         let Ok(mut q) = self.inner.lock() else {
             return Offer::Closed;
         };
-        if q.closed {
+        if self.state.load(Ordering::Acquire) == CLOSED {
             return Offer::Closed;
         }
-        if q.behind {
-            if q.queue.len() >= max_queue {
-                // Drop the oldest whole epoch (never one partly written).
-                let at = usize::from(q.queue.front().is_some_and(|f| f.1 > 0));
-                if q.queue.remove(at).is_some() {
-                    q.dropped += 1;
-                }
+        if q.queue.len() >= max_queue {
+            // Drop the oldest whole epoch (never one partly written).
+            let at = usize::from(q.queue.front().is_some_and(|f| f.1 > 0));
+            if q.queue.remove(at).is_some() {
+                q.dropped += 1;
             }
-            q.queue.push_back((batch.clone(), 0));
-            drop(q);
-            self.wake.notify_one();
-            return Offer::Queued(0);
         }
-        let bytes = self.bytes_of(batch);
-        let sent = match self.stream.try_write(bytes) {
-            Ok(n) => n,
-            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => 0,
-            Err(_) => {
-                q.closed = true;
-                drop(q);
-                self.wake.notify_one();
-                return Offer::Closed;
-            }
-        };
-        if sent == bytes.len() {
-            return Offer::Sent(sent);
-        }
-        q.behind = true;
-        q.queue.push_back((batch.clone(), sent));
+        q.queue.push_back((batch.clone(), offset));
+        self.state.store(BEHIND, Ordering::Release);
         drop(q);
-        self.info.bytes.fetch_add(sent as u64, Ordering::Relaxed);
         self.wake.notify_one();
-        Offer::Queued(sent)
+        Offer::Queued(offset)
     }
 
     /// Takes the next queued epoch; when none is left the publisher writes
@@ -194,13 +232,15 @@ impl RelaySlot {
             return (SlotWork::Closed, 0);
         };
         let dropped = std::mem::take(&mut q.dropped);
-        if q.closed {
+        if self.state.load(Ordering::Acquire) == CLOSED {
             return (SlotWork::Closed, dropped);
         }
         match q.queue.pop_front() {
             Some((b, off)) => (SlotWork::Write(b, off), dropped),
             None => {
-                q.behind = false;
+                // After this task's last write: the publisher's next one
+                // follows it in the socket.
+                self.state.store(FREE, Ordering::Release);
                 (SlotWork::Idle, dropped)
             }
         }
@@ -208,12 +248,19 @@ impl RelaySlot {
 
     /// Marks the rover gone: the publisher skips it from now on.
     pub fn close(&self) {
+        self.state.store(CLOSED, Ordering::Release);
         if let Ok(mut q) = self.inner.lock() {
-            q.closed = true;
             q.queue.clear();
         }
     }
 }
+
+/// `send(2)` flags of the publisher's writes: no `SIGPIPE` for a rover
+/// that left (the error is handled).
+#[cfg(any(target_os = "linux", target_os = "android"))]
+const SEND_FLAGS: i32 = libc::MSG_NOSIGNAL;
+#[cfg(not(any(target_os = "linux", target_os = "android")))]
+const SEND_FLAGS: i32 = 0;
 
 impl StationHandle {
     /// A station with a broadcast ring of `capacity` batches.
@@ -313,11 +360,7 @@ impl StationHandle {
             let counts =
                 crate::fanout::for_each(&relay, threads, FANOUT_CHUNK, |slot, n: &mut u64| {
                     match slot.offer(&batch, self.queue_epochs) {
-                        Offer::Sent(k) => {
-                            slot.info.bytes.fetch_add(k as u64, Ordering::Relaxed);
-                            *n += k as u64;
-                        }
-                        Offer::Queued(k) => *n += k as u64,
+                        Offer::Sent(k) | Offer::Queued(k) => *n += k as u64,
                         Offer::Closed => {}
                     }
                 });
@@ -419,5 +462,21 @@ impl Hub {
 
     pub fn remove(&self, id: &str) -> Option<Arc<StationHandle>> {
         self.stations.write().ok()?.remove(id)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn what_the_publisher_reads_of_a_slot_is_in_its_first_cache_line() {
+        assert_eq!(std::mem::align_of::<RelaySlot>(), 64);
+        let hot_end = std::mem::offset_of!(RelaySlot, stream) + std::mem::size_of::<TcpStream>();
+        assert!(
+            hot_end <= 64,
+            "state, counter and socket end at byte {hot_end}"
+        );
+        assert!(std::mem::offset_of!(RelaySlot, sent) < 64);
     }
 }

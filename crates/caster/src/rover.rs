@@ -458,6 +458,7 @@ async fn rover_session(
         peer,
         started_unix_ms: unix_ms(),
         bytes: Default::default(),
+        relay: Default::default(),
         station: Default::default(),
         kick: shared.shutdown.child_token(),
     });
@@ -689,9 +690,11 @@ async fn relay_session(
     v2: bool,
     metrics: &Arc<Metrics>,
 ) -> &'static str {
-    let stream = Arc::new(stream);
-    let slot = Arc::new(RelaySlot::new(stream.clone(), v2, info.clone()));
+    let slot = Arc::new(RelaySlot::new(stream, v2));
+    // `/status` counts what the publisher wrote while the session lives.
+    let _ = info.relay.set(Arc::downgrade(&slot));
     handle.attach(slot.clone());
+    let stream = &slot.stream;
     let kick = info.kick.clone();
     let max_lag = limits.rover_max_lag;
     let mut buf = [0u8; 512];
@@ -718,7 +721,7 @@ async fn relay_session(
                 tokio::select! {
                     biased;
                     _ = kick.cancelled() => break 'session "session ended by the caster during a write",
-                    r = tokio::time::timeout(max_lag - age, write_all_shared(&stream, rest)) => match r {
+                    r = tokio::time::timeout(max_lag - age, write_all_shared(stream, rest)) => match r {
                         Ok(Ok(())) => {
                             info.bytes.fetch_add(rest.len() as u64, Ordering::Relaxed);
                             metrics.rover_bytes_sent.fetch_add(rest.len() as u64, Ordering::Relaxed);
@@ -751,10 +754,13 @@ async fn relay_session(
     if v2 && reason == "session ended by the caster" {
         let _ = tokio::time::timeout(
             Duration::from_millis(500),
-            write_all_shared(&stream, b"0\r\n\r\n"),
+            write_all_shared(stream, b"0\r\n\r\n"),
         )
         .await;
     }
+    // What the publisher wrote moves to the session's own count.
+    info.bytes
+        .fetch_add(slot.take_bytes_sent(), Ordering::Relaxed);
     reason
 }
 
@@ -827,6 +833,7 @@ async fn upload(
         peer,
         started_unix_ms: unix_ms(),
         bytes: Default::default(),
+        relay: Default::default(),
         station: std::sync::Mutex::new(Some(station_id.clone())),
         kick: shared.shutdown.child_token(),
     });

@@ -6,9 +6,11 @@
 use std::collections::{BTreeMap, HashMap};
 use std::net::{IpAddr, SocketAddr};
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, OnceLock, Weak};
 
 use tokio_util::sync::CancellationToken;
+
+use crate::hub::RelaySlot;
 
 /// Connection counters; `try_*` take a slot and return a guard.
 #[derive(Debug, Default)]
@@ -122,8 +124,11 @@ pub struct SessionInfo {
     pub kind: SessionKind,
     pub peer: SocketAddr,
     pub started_unix_ms: u64,
-    /// Bytes sent (rover) or received (upload).
+    /// Bytes sent (rover) or received (upload), but for what a relay
+    /// rover's publisher wrote ([`SessionInfo::bytes_sent`] adds it).
     pub bytes: AtomicU64,
+    /// A relay rover's slot, while the session lives.
+    pub relay: OnceLock<Weak<RelaySlot>>,
     /// The station a rover is served from now.
     pub station: Mutex<Option<String>>,
     /// Ends this session (reload, shutdown).
@@ -150,6 +155,18 @@ impl Drop for SessionGuard {
         if let Ok(mut m) = self.sessions.map.lock() {
             m.remove(&self.id);
         }
+    }
+}
+
+impl SessionInfo {
+    /// Bytes sent (rover) or received (upload) so far.
+    pub fn bytes_sent(&self) -> u64 {
+        let relay = self
+            .relay
+            .get()
+            .and_then(Weak::upgrade)
+            .map_or(0, |s| s.bytes_sent());
+        self.bytes.load(Ordering::Relaxed) + relay
     }
 }
 

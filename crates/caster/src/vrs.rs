@@ -1087,6 +1087,7 @@ pub(crate) async fn serve(
         peer,
         started_unix_ms: unix_ms(),
         bytes: Default::default(),
+        relay: Default::default(),
         station: Default::default(),
         kick: shared.shutdown.child_token(),
     });

@@ -90,6 +90,14 @@ mounts = ["RELAY"]
     assert_eq!(v["mounts"][0]["rovers"], 1);
     assert_eq!(v["rovers"][0]["user"], "u");
     assert_eq!(v["rovers"][0]["station"], "STR17");
+    // The station's publisher writes into the relay rover's socket: what
+    // it wrote counts, at least what the rover has read so far.
+    let sent = v["rovers"][0]["bytes_sent"].as_u64().expect("bytes_sent");
+    assert!(
+        sent >= rover.data.len() as u64 && sent >= 2000,
+        "bytes_sent {sent}, the rover read {}",
+        rover.data.len()
+    );
 
     let (status, page) = caster.admin_get("/").await;
     assert_eq!(status, 200);
