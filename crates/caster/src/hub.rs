@@ -177,22 +177,11 @@ impl RelaySlot {
             // One non-blocking `send` on the socket itself (the rover's
             // task waits on the runtime's readiness only after it was
             // handed a rest, and a `WouldBlock` there re-arms it).
-            let sent = match socket2::SockRef::from(&self.stream).send_with_flags(bytes, SEND_FLAGS)
-            {
-                Ok(n) => n,
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::Interrupted
-                    ) =>
-                {
-                    0
-                }
-                Err(_) => {
-                    self.close();
-                    self.wake.notify_one();
-                    return Offer::Closed;
-                }
+            let sent = socket2::SockRef::from(&self.stream).send_with_flags(bytes, SEND_FLAGS);
+            let Some(sent) = bytes_taken(sent) else {
+                self.close();
+                self.wake.notify_one();
+                return Offer::Closed;
             };
             self.sent.fetch_add(sent as u64, Ordering::Relaxed);
             if sent == bytes.len() {
@@ -252,6 +241,23 @@ impl RelaySlot {
         if let Ok(mut q) = self.inner.lock() {
             q.queue.clear();
         }
+    }
+}
+
+/// What a non-blocking write into a rover's socket took: a full socket (or
+/// an interrupted call) took nothing; `None` is a failed socket.
+pub(crate) fn bytes_taken(r: std::io::Result<usize>) -> Option<usize> {
+    match r {
+        Ok(n) => Some(n),
+        Err(e)
+            if matches!(
+                e.kind(),
+                std::io::ErrorKind::WouldBlock | std::io::ErrorKind::Interrupted
+            ) =>
+        {
+            Some(0)
+        }
+        Err(_) => None,
     }
 }
 

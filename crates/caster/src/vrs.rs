@@ -777,21 +777,10 @@ impl VrsSlot {
         } else {
             &st.frames
         };
-        let sent = match (&self.stream).write(bytes) {
-            Ok(n) => n,
-            // Full, or interrupted: the session's task writes it.
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::Interrupted
-                ) =>
-            {
-                0
-            }
-            Err(_) => {
-                self.end(st, End::RoverClosed);
-                return;
-            }
+        // Full, or interrupted: the session's task writes the rest.
+        let Some(sent) = crate::hub::bytes_taken((&self.stream).write(bytes)) else {
+            self.end(st, End::RoverClosed);
+            return;
         };
         self.info.bytes.fetch_add(sent as u64, Ordering::Relaxed);
         tally.bytes += sent as u64;
