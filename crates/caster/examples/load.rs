@@ -11,14 +11,27 @@
 //! its last byte (p50, p99, max), how many rovers got every byte, and
 //! whether the stalled rover was dropped.
 //!
+//! Before cnrtkd starts, the same sends are timed without a caster (the
+//! floor, `--floor N` epochs, 0 to skip): as many socket pairs over
+//! loopback as rovers, each epoch written into every socket by this
+//! process with one `write` each, by one thread and then by two (chunks of
+//! 64 taken from one counter, as cnrtkd's publisher shares them), read by
+//! the same reader. On loopback the kernel does the receiving socket's
+//! work, and the ACK coming back, in the writer's context, so the writing
+//! threads' CPU per rover-epoch (`/proc/thread-self/schedstat`) is what the
+//! machine charges for a send before any caster code. The floor moves
+//! with the machine (on the 2-core test machine by ±15 % from one minute
+//! to the next, and by more than half over hours), so it is printed with
+//! every run: what cnrtkd costs above it is its own, within that drift.
+//!
 //! ```text
 //! cargo build --release -p cnrtk-caster --bins --examples
 //! target/release/examples/load --rovers 5000 --epochs 60
 //! ```
 //! Options: `--rovers N` (200), `--epochs N` (30), `--rate HZ` (1),
 //! `--cnrtkd PATH` (next to this example's folder), `--file RTCM3` (the
-//! Mount Stromlo STR17 recording under `CNRTK_DATA`), `--json` (one JSON
-//! line only).
+//! Mount Stromlo STR17 recording under `CNRTK_DATA`), `--floor N` (8),
+//! `--json` (one JSON line only).
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::SocketAddr;
@@ -42,6 +55,7 @@ struct Args {
     json: bool,
     reader: Reader,
     poll_gap: Duration,
+    floor_epochs: usize,
 }
 
 /// How the load generator reads its rovers' sockets.
@@ -72,6 +86,7 @@ fn parse_args() -> Result<Args> {
         json: false,
         reader: Reader::Poll,
         poll_gap: Duration::from_millis(1),
+        floor_epochs: 8,
     };
     let mut it = std::env::args().skip(1);
     while let Some(arg) = it.next() {
@@ -91,8 +106,9 @@ fn parse_args() -> Result<Args> {
                 }
             }
             "--poll-gap-ms" => a.poll_gap = Duration::from_secs_f64(val()?.parse::<f64>()? / 1e3),
+            "--floor" => a.floor_epochs = val()?.parse()?,
             "-h" | "--help" => {
-                println!("usage: load [--rovers N] [--epochs N] [--rate HZ] [--cnrtkd PATH] [--file RTCM3] [--reader poll|tokio] [--poll-gap-ms MS] [--json]");
+                println!("usage: load [--rovers N] [--epochs N] [--rate HZ] [--cnrtkd PATH] [--file RTCM3] [--reader poll|tokio] [--poll-gap-ms MS] [--floor N] [--json]");
                 std::process::exit(0);
             }
             other => bail!("unknown argument {other:?}"),
@@ -199,6 +215,15 @@ async fn main() -> Result<()> {
         ends.push(acc);
     }
     let ends = Arc::new(ends);
+
+    let floor = if args.floor_epochs > 0 {
+        let n = args.floor_epochs.min(epochs.len());
+        let one = send_floor(&epochs[..n], args.rovers, 1, &args)?;
+        let two = send_floor(&epochs[..n], args.rovers, 2, &args)?;
+        Some([one, two])
+    } else {
+        None
+    };
 
     let dir = std::env::temp_dir().join(format!("cnrtk-load-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
@@ -417,6 +442,7 @@ mounts = ["LOAD"]
         "epochs_dropped": epoch_drops,
         "connect_s": connect_s,
         "cnrtkd_exit_ok": exit.success(),
+        "floor": floor.as_ref().map(|f| f.iter().map(Floor::json).collect::<Vec<_>>()),
     });
     if !args.json {
         let mut out = std::io::stdout().lock();
@@ -450,9 +476,147 @@ mounts = ["LOAD"]
         let t: Vec<String> = tenths.iter().map(|d| format!("{d:.1}")).collect();
         writeln!(out, "p50 by tenth of rovers {} ms", t.join(" "))?;
         writeln!(out, "stalled rover dropped  {}", lag_drops >= 1.0)?;
+        for f in floor.iter().flatten() {
+            writeln!(
+                out,
+                "floor, {} thread{}       {:.2} µs per rover-epoch, delay p50 / p99 {:.2} / {:.2} ms (bare sends, no caster)",
+                f.threads,
+                if f.threads == 1 { " " } else { "s" },
+                f.cpu_us_per_rover_epoch,
+                f.delay_ms_p50,
+                f.delay_ms_p99
+            )?;
+        }
     }
     println!("{result}");
     Ok(())
+}
+
+/// The cost of the bare sends on this machine now ([`send_floor`]).
+struct Floor {
+    threads: usize,
+    cpu_us_per_rover_epoch: f64,
+    delay_ms_p50: f64,
+    delay_ms_p99: f64,
+}
+
+impl Floor {
+    fn json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "threads": self.threads,
+            "cpu_us_per_rover_epoch": self.cpu_us_per_rover_epoch,
+            "delay_ms_p50": self.delay_ms_p50,
+            "delay_ms_p99": self.delay_ms_p99,
+        })
+    }
+}
+
+/// CPU time of the calling thread, in seconds (`/proc/thread-self/schedstat`:
+/// nanoseconds on a CPU).
+fn thread_cpu_s() -> Result<f64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat")?;
+    let ns: u64 = s
+        .split_whitespace()
+        .next()
+        .ok_or_else(|| anyhow!("empty schedstat"))?
+        .parse()?;
+    Ok(ns as f64 / 1e9)
+}
+
+/// Writes `epochs` at the load's rate into `rovers` loopback socket pairs
+/// with no caster between, from `threads` threads (chunks of 64 from one
+/// counter), the other ends read by [`poll_reader`]; returns the writing
+/// threads' CPU per rover-epoch and the delays from the start of an epoch's
+/// writes to each receipt.
+fn send_floor(epochs: &[Vec<u8>], rovers: usize, threads: usize, args: &Args) -> Result<Floor> {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let listener = std::net::TcpListener::bind("127.0.0.1:0")?;
+    let addr = listener.local_addr()?;
+    let mut writers = Vec::with_capacity(rovers);
+    let mut readers = Vec::with_capacity(rovers);
+    for _ in 0..rovers {
+        let r = std::net::TcpStream::connect(addr)?;
+        let (w, _) = listener.accept()?;
+        w.set_nonblocking(true)?;
+        writers.push(w);
+        readers.push(r);
+    }
+    let mut ends = Vec::new();
+    let mut acc = 0usize;
+    for e in epochs {
+        acc += e.len();
+        ends.push(acc);
+    }
+    let gap = args.poll_gap;
+    let reader = std::thread::spawn(move || poll_reader(readers, &ends, gap));
+    std::thread::sleep(Duration::from_millis(300));
+    let period = Duration::from_secs_f64(1.0 / args.rate_hz);
+    let mut starts = Vec::with_capacity(epochs.len());
+    let mut cpu_s = 0.0;
+    let mut short = 0usize;
+    let start = Instant::now();
+    for (k, e) in epochs.iter().enumerate() {
+        let at = start + period.mul_f64(k as f64);
+        std::thread::sleep(at.saturating_duration_since(Instant::now()));
+        let next = AtomicUsize::new(0);
+        let work = || -> Result<(f64, usize)> {
+            let c0 = thread_cpu_s()?;
+            let mut short = 0;
+            loop {
+                let i = next.fetch_add(64, Ordering::Relaxed);
+                if i >= writers.len() {
+                    break;
+                }
+                for mut w in &writers[i..(i + 64).min(writers.len())] {
+                    if !matches!(w.write(e), Ok(n) if n == e.len()) {
+                        short += 1;
+                    }
+                }
+            }
+            Ok((thread_cpu_s()? - c0, short))
+        };
+        starts.push(Instant::now());
+        let parts: Vec<Result<(f64, usize)>> = std::thread::scope(|s| {
+            let helpers: Vec<_> = (1..threads).map(|_| s.spawn(work)).collect();
+            let mut out = vec![work()];
+            for h in helpers {
+                out.push(
+                    h.join()
+                        .unwrap_or_else(|_| Err(anyhow!("a writer panicked"))),
+                );
+            }
+            out
+        });
+        for p in parts {
+            let (c, n) = p?;
+            cpu_s += c;
+            short += n;
+        }
+    }
+    let receipts = reader
+        .join()
+        .map_err(|_| anyhow!("the floor's reader panicked"))??;
+    if short > 0 {
+        bail!("{short} floor writes were short (socket buffers full)");
+    }
+    let mut delays: Vec<u64> = receipts
+        .iter()
+        .flat_map(|r| {
+            r.iter().enumerate().filter_map(|(e, t)| {
+                t.map(|t| t.saturating_duration_since(starts[e]).as_micros() as u64)
+            })
+        })
+        .collect();
+    if delays.len() != rovers * epochs.len() {
+        bail!("the floor's reader missed epochs");
+    }
+    delays.sort_unstable();
+    Ok(Floor {
+        threads,
+        cpu_us_per_rover_epoch: cpu_s * 1e6 / (rovers * epochs.len()) as f64,
+        delay_ms_p50: percentile(&delays, 0.5),
+        delay_ms_p99: percentile(&delays, 0.99),
+    })
 }
 
 /// For each rover, when the last byte of each epoch was read (`None`:

@@ -10,14 +10,19 @@
 //! thread is started for it.
 
 use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::OnceLock;
 
 /// The threads an epoch's work is spread over: the cores available (at
-/// least 1, at most 8).
+/// least 1, at most 8), read once (the standard library reads the
+/// affinity mask and the cgroup quota files on every call).
 pub fn default_threads() -> usize {
-    std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1)
-        .clamp(1, 8)
+    static THREADS: OnceLock<usize> = OnceLock::new();
+    *THREADS.get_or_init(|| {
+        std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+            .clamp(1, 8)
+    })
 }
 
 /// Runs `f` on every item, spread over up to `threads` threads in chunks
