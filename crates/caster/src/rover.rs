@@ -677,6 +677,30 @@ async fn write_all_shared(stream: &TcpStream, mut bytes: &[u8]) -> std::io::Resu
     Ok(())
 }
 
+/// A relay rover's slot in its station's publisher, for as long as this
+/// lives: also when the session's task panics or is dropped, the publisher
+/// stops writing into the socket (the slot owns it) and the socket closes.
+struct Attached<'a> {
+    handle: &'a StationHandle,
+    slot: Arc<RelaySlot>,
+}
+
+impl<'a> Attached<'a> {
+    fn new(handle: &'a StationHandle, slot: &Arc<RelaySlot>) -> Attached<'a> {
+        handle.attach(slot.clone());
+        Attached {
+            handle,
+            slot: slot.clone(),
+        }
+    }
+}
+
+impl Drop for Attached<'_> {
+    fn drop(&mut self) {
+        self.handle.detach(&self.slot);
+    }
+}
+
 /// A relay rover after its `200`: attached to the station's publisher,
 /// which writes each epoch into its socket; this task only reads GGA lines,
 /// and finishes the epochs its socket could not take at once, within the
@@ -693,7 +717,7 @@ async fn relay_session(
     let slot = Arc::new(RelaySlot::new(stream, v2));
     // `/status` counts what the publisher wrote while the session lives.
     let _ = info.relay.set(Arc::downgrade(&slot));
-    handle.attach(slot.clone());
+    let attached = Attached::new(handle, &slot);
     let stream = &slot.stream;
     let kick = info.kick.clone();
     let max_lag = limits.rover_max_lag;
@@ -750,7 +774,8 @@ async fn relay_session(
             }
         }
     };
-    handle.detach(&slot);
+    // The publisher writes nothing after this (not after the last chunk).
+    drop(attached);
     if v2 && reason == "session ended by the caster" {
         let _ = tokio::time::timeout(
             Duration::from_millis(500),
@@ -865,4 +890,46 @@ async fn upload(
     .instrument(span)
     .await;
     drop(guard);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::batch::Batch;
+
+    #[tokio::test]
+    async fn a_relay_slot_leaves_the_publisher_when_its_session_is_dropped() {
+        let listener = TcpListener::bind("127.0.0.1:0").await.expect("bind");
+        let addr = listener.local_addr().expect("addr");
+        let client = TcpStream::connect(addr).await.expect("connect");
+        let (served, _) = listener.accept().await.expect("accept");
+        let handle = StationHandle::new("S", None, 4);
+        let slot = Arc::new(RelaySlot::new(served, false));
+        // A session future dropped before it ends (a panic unwinds the same
+        // way) still detaches its slot.
+        let session = async {
+            let _attached = Attached::new(&handle, &slot);
+            std::future::pending::<()>().await;
+        };
+        let mut session = Box::pin(session);
+        assert!(futures_poll_once(session.as_mut()).await);
+        assert_eq!(handle.relay_rovers(), 1);
+        drop(session);
+        assert_eq!(handle.relay_rovers(), 0);
+        // Nothing is written into the socket any more.
+        handle.publish(Batch::new(vec![0xd3, 0, 0], 1, false, Instant::now()));
+        drop(slot);
+        let mut buf = [0u8; 8];
+        let mut client = client;
+        let n = tokio::time::timeout(Duration::from_secs(5), client.read(&mut buf))
+            .await
+            .expect("the socket closes")
+            .expect("read");
+        assert_eq!(n, 0, "the rover got {:?}", &buf[..n]);
+    }
+
+    /// Polls a future once; true if it is still pending.
+    async fn futures_poll_once<F: std::future::Future>(mut f: std::pin::Pin<&mut F>) -> bool {
+        std::future::poll_fn(|cx| std::task::Poll::Ready(f.as_mut().poll(cx).is_pending())).await
+    }
 }
