@@ -628,17 +628,8 @@ fn main() -> anyhow::Result<()> {
     let mata = cnrtk_tools::eval::station_position_ecef_m(&scn, "MATA")?;
     // cnrtkd takes the week of a GPS-only stream from its clock: move the
     // data by whole weeks to the current one.
-    let weeks = (wall_clock_gpst().diff_s(start) / WEEK_S).round();
-    let dt_s = weeks * WEEK_S;
-    for s in &mut stations {
-        for e in &mut s.epochs {
-            e.time = e.time.add_s(dt_s);
-        }
-    }
-    let mut shifted = EphemerisStore::with_limit(10_000);
-    for e in store.iter() {
-        shifted.insert(replay::shift_ephemeris(e, dt_s, 0));
-    }
+    let dt_s = (wall_clock_gpst().diff_s(start) / WEEK_S).round() * WEEK_S;
+    let shifted = replay::shift_recording(&mut stations, &store, dt_s);
     let start = start.add_s(dt_s);
 
     let dir = std::env::temp_dir().join(format!("vrs_net_load-{}", std::process::id()));

@@ -47,7 +47,6 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use cnrtk_gnss::coord::ecef_to_geodetic;
-use cnrtk_gnss::ephemeris::store::EphemerisStore;
 use cnrtk_gnss::GpsTime;
 use cnrtk_proto::ntrip::NtripVersion;
 use cnrtk_tools::eval::rover::{self, RoverOptions, Truth};
@@ -218,16 +217,7 @@ async fn run_with(leveling: &str, name: &str, gaps: &[Gap]) -> Run {
     // the data move by whole weeks to the current one (times of week, and
     // so orbits, clocks and the recording's RINEX times, stay as recorded).
     let dt_s = f64::from(demo::weeks_to_now(scn.start.expect("window"))) * demo::WEEK_S;
-    for s in &mut stations {
-        for e in &mut s.epochs {
-            e.time = e.time.add_s(dt_s);
-        }
-    }
-    let mut shifted = EphemerisStore::with_limit(10_000);
-    for e in store.iter() {
-        shifted.insert(replay::shift_ephemeris(e, dt_s, 0));
-    }
-    let store = shifted;
+    let store = replay::shift_recording(&mut stations, &store, dt_s);
     let mata = cnrtk_tools::eval::station_position_ecef_m(&scn, "MATA").expect("MATA ARP");
     let start = scn.start.expect("window");
     let switch = parse_gpst(SWITCH).expect("switch time");

@@ -101,15 +101,7 @@ fn data() -> &'static (Vec<StationData>, EphemerisStore) {
         let (mut stations, store) = replay::load(&scn).expect("CatNet RINEX (CNRTK_DATA)");
         let start = scn.start.expect("window");
         let dt_s = (wall_clock_gpst().diff_s(start) / WEEK_S).round() * WEEK_S;
-        for s in &mut stations {
-            for e in &mut s.epochs {
-                e.time = e.time.add_s(dt_s);
-            }
-        }
-        let mut shifted = EphemerisStore::with_limit(10_000);
-        for e in store.iter() {
-            shifted.insert(replay::shift_ephemeris(e, dt_s, 0));
-        }
+        let shifted = replay::shift_recording(&mut stations, &store, dt_s);
         (stations, shifted)
     })
 }

@@ -300,6 +300,27 @@ fn load_rtcm(
     })
 }
 
+/// Moves loaded stations' epochs and their ephemerides forward by `dt_s`
+/// (whole weeks, for a caster that takes the week of a GPS-only stream from
+/// its clock: times of week, orbits and clocks stay as recorded); returns
+/// the moved ephemerides.
+pub fn shift_recording(
+    stations: &mut [StationData],
+    store: &EphemerisStore,
+    dt_s: f64,
+) -> EphemerisStore {
+    for s in stations {
+        for e in &mut s.epochs {
+            e.time = e.time.add_s(dt_s);
+        }
+    }
+    let mut shifted = EphemerisStore::with_limit(10_000);
+    for e in store.iter() {
+        shifted.insert(shift_ephemeris(e, dt_s, 0));
+    }
+    shifted
+}
+
 /// An ephemeris moved forward by `dt_s` for pass `pass` of a looped replay:
 /// toe/toc/tof shifted, Ω₀ compensated for the Earth rotation over the
 /// change of the toe's seconds of week (so the orbit in ECEF is unchanged),
