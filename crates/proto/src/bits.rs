@@ -97,9 +97,17 @@ impl<'a> BitReader<'a> {
 }
 
 /// Writes fields into a growing payload, MSB first.
+///
+/// Fields collect in a 64-bit register and go to the payload a whole byte
+/// at a time (at most 7 bits wait in the register between calls), so a
+/// field costs a shift and a few byte pushes whatever its width.
 #[derive(Debug, Clone, Default)]
 pub struct BitWriter {
     data: Vec<u8>,
+    /// The low `pending` bits are written but not yet in `data`; the bits
+    /// above them are stale (already in `data`).
+    acc: u64,
+    pending: u32,
     bits: usize,
 }
 
@@ -113,7 +121,12 @@ impl BitWriter {
     /// one buffer can take many messages without an allocation each.
     pub fn append_to(data: Vec<u8>) -> BitWriter {
         let bits = data.len() * 8;
-        BitWriter { data, bits }
+        BitWriter {
+            data,
+            acc: 0,
+            pending: 0,
+            bits,
+        }
     }
 
     /// Bits written so far.
@@ -123,21 +136,23 @@ impl BitWriter {
 
     /// Writes the low `n` ≤ 64 bits of `v`.
     pub fn u(&mut self, n: usize, v: u64) {
-        // Up to a byte at a time: the next `take` bits of v (MSB first)
-        // fill the free low bits of the last byte.
-        let mut left = n;
-        while left > 0 {
-            let used = self.bits % 8;
-            if used == 0 {
-                self.data.push(0);
-            }
-            let free = 8 - used;
-            let take = free.min(left);
-            let chunk = ((v >> (left - take)) & ((1u64 << take) - 1)) as u8;
-            let last = self.data.len() - 1;
-            self.data[last] |= chunk << (free - take);
-            self.bits += take;
-            left -= take;
+        debug_assert!(n <= 64, "field of {n} bits");
+        if n > 56 {
+            // With up to 7 bits waiting, more than 57 would not fit.
+            self.u(n - 32, v >> 32);
+            self.u(32, v & 0xFFFF_FFFF);
+            return;
+        }
+        if n == 0 {
+            return;
+        }
+        let n32 = n as u32;
+        self.acc = (self.acc << n32) | (v & ((1u64 << n32) - 1));
+        self.pending += n32;
+        self.bits += n;
+        while self.pending >= 8 {
+            self.pending -= 8;
+            self.data.push((self.acc >> self.pending) as u8);
         }
     }
 
@@ -160,7 +175,10 @@ impl BitWriter {
     }
 
     /// The payload, zero-padded to whole bytes.
-    pub fn into_bytes(self) -> Vec<u8> {
+    pub fn into_bytes(mut self) -> Vec<u8> {
+        if self.pending > 0 {
+            self.data.push((self.acc << (8 - self.pending)) as u8);
+        }
         self.data
     }
 }
@@ -187,6 +205,51 @@ mod tests {
         assert_eq!(r.u(64), Ok(u64::MAX - 5));
         assert_eq!(r.i(1), Ok(-1));
         assert!(r.u(8).is_err());
+    }
+
+    /// The writer against a bit-at-a-time reference, over fields of every
+    /// width (0–64) in pseudo-random order and alignment, values with bits
+    /// set above the width (which must be ignored), appended after a
+    /// prefix.
+    #[test]
+    fn matches_a_bit_at_a_time_writer() {
+        fn reference(prefix: &[u8], fields: &[(usize, u64)]) -> Vec<u8> {
+            let mut out = prefix.to_vec();
+            let mut bit = 0usize;
+            for &(n, v) in fields {
+                for k in (0..n).rev() {
+                    if bit.is_multiple_of(8) {
+                        out.push(0);
+                    }
+                    if v >> k & 1 == 1 {
+                        let last = out.len() - 1;
+                        out[last] |= 0x80 >> (bit % 8);
+                    }
+                    bit += 1;
+                }
+            }
+            out
+        }
+        let mut x = 0x9E37_79B9_7F4A_7C15u64;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        for round in 0..200 {
+            let fields: Vec<(usize, u64)> = (0..(round % 40))
+                .map(|_| ((next() % 65) as usize, next()))
+                .collect();
+            let prefix = [0xD3, round as u8];
+            let mut w = BitWriter::append_to(prefix.to_vec());
+            for &(n, v) in &fields {
+                w.u(n, v);
+            }
+            let total: usize = fields.iter().map(|f| f.0).sum();
+            assert_eq!(w.len_bits(), 16 + total);
+            assert_eq!(w.into_bytes(), reference(&prefix, &fields), "round {round}");
+        }
     }
 
     #[test]

@@ -20,6 +20,9 @@ use thiserror::Error;
 /// RTKLIB write more decimals; this only bounds hostile input).
 pub const MAX_SENTENCE_LEN: usize = 256;
 
+/// The most fields after the address a GGA sentence has.
+const MAX_FIELDS: usize = 14;
+
 /// Why a GGA sentence was rejected.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum GgaError {
@@ -201,7 +204,16 @@ impl Gga {
             }
             None => rest,
         };
-        let fields: Vec<&str> = body.split(',').collect();
+        // The address and the fields, without an allocation: those past
+        // the most a GGA has are only counted (and refused below).
+        let mut fields = [""; MAX_FIELDS + 1];
+        let mut n = 0;
+        for part in body.split(',') {
+            if let Some(slot) = fields.get_mut(n) {
+                *slot = part;
+            }
+            n += 1;
+        }
         let address = fields[0];
         if address.len() != 5 || !address.ends_with("GGA") {
             return Err(GgaError::NotGga {
@@ -211,8 +223,8 @@ impl Gga {
         let talker = Talker::from_code(&address[..2]).ok_or_else(|| GgaError::UnknownTalker {
             talker: address[..2].to_string(),
         })?;
-        let count = fields.len() - 1;
-        if !(12..=14).contains(&count) {
+        let count = n - 1;
+        if !(12..=MAX_FIELDS).contains(&count) {
             return Err(GgaError::FieldCount { count });
         }
         let f = |i: usize| fields.get(i).copied().unwrap_or("");
@@ -420,9 +432,8 @@ fn parse_time(s: &str) -> Result<Option<f64>, GgaError> {
     }
     let num = |r: std::ops::Range<usize>| int[r].parse::<u32>().unwrap_or(99);
     let (h, m) = (num(0..2), num(2..4));
-    let sec: f64 = format!("{}.{}0", &int[4..6], frac)
-        .parse()
-        .map_err(|_| bad_field("time", s))?;
+    // "ss", "ss." or "ss.fff": each a valid decimal (digits checked above).
+    let sec: f64 = s[4..].parse().map_err(|_| bad_field("time", s))?;
     if h > 23 || m > 59 || sec >= 61.0 {
         return Err(out_of_range("time", s));
     }
@@ -454,7 +465,8 @@ fn parse_coordinate(
     }
     let split = int.len() - 2;
     let deg: f64 = int[..split].parse().map_err(|_| bad_field(field, value))?;
-    let min: f64 = format!("{}.{}0", &int[split..], frac)
+    // "mm", "mm." or "mm.mmm": each a valid decimal (digits checked above).
+    let min: f64 = value[split..]
         .parse()
         .map_err(|_| bad_field(field, value))?;
     if deg > max_deg || min >= 60.0 {
@@ -529,5 +541,43 @@ mod tests {
         assert!((back.lon_deg.expect("lon") + 149.0101).abs() < 1e-8);
         assert!((back.ellipsoidal_height_m().expect("h") - 603.25).abs() < 1e-3);
         assert!(s.starts_with("$GPGGA,000000.00,3518.9300000,S,14900.6060000,W,1,"));
+    }
+
+    /// Seconds and minutes with no decimals, a bare point, or up to nine
+    /// decimals all read as the decimal number written.
+    #[test]
+    fn reads_every_decimal_form_of_time_and_coordinates() {
+        let parse = |time: &str, lat: &str, lon: &str| {
+            let body = format!("GPGGA,{time},{lat},N,{lon},W,1,08,0.9,545.4,M,46.9,M,,");
+            Gga::parse(format!("${body}*{:02X}", checksum(body.as_bytes())).as_bytes())
+        };
+        for (time, sec) in [
+            ("123519", 19.0),
+            ("123519.", 19.0),
+            ("123519.5", 19.5),
+            ("123519.25", 19.25),
+            ("123519.123456789", 19.123_456_789),
+        ] {
+            let g = parse(time, "4807.038", "01131.000").expect(time);
+            assert_eq!(
+                g.utc_time_of_day_s,
+                Some(12.0 * 3600.0 + 35.0 * 60.0 + sec),
+                "{time}"
+            );
+        }
+        for (lat, min) in [
+            ("4807", 7.0),
+            ("4807.", 7.0),
+            ("4807.5", 7.5),
+            ("4807.0381234", 7.038_123_4),
+        ] {
+            let g = parse("123519", lat, "01131.25").expect(lat);
+            assert_eq!(g.lat_deg, Some(48.0 + min / 60.0), "{lat}");
+            assert_eq!(g.lon_deg, Some(-(11.0 + 31.25 / 60.0)));
+        }
+        assert_eq!(
+            Gga::parse(b"$GPGGA,123519,4807.038,N,01131.000,E,1,08,0.9,545.4,M,46.9,M,,,,,,,,"),
+            Err(GgaError::FieldCount { count: 20 })
+        );
     }
 }
