@@ -141,11 +141,11 @@ impl Coverage {
     /// Horizontal distance of `pos_ecef_m` from each network's polygon (0
     /// inside), metres, by network id; only networks in `allowed` (all
     /// when empty).
-    pub fn distances_m(&self, pos_ecef_m: [f64; 3], allowed: &[String]) -> Vec<(String, f64)> {
+    pub fn distances_m(&self, pos_ecef_m: [f64; 3], allowed: &[String]) -> Vec<(&str, f64)> {
         self.areas
             .iter()
             .filter(|(id, _)| allowed.is_empty() || allowed.contains(id))
-            .map(|(id, a)| (id.clone(), a.distance_m(pos_ecef_m)))
+            .map(|(id, a)| (id.as_str(), a.distance_m(pos_ecef_m)))
             .collect()
     }
 
@@ -156,10 +156,10 @@ impl Coverage {
 }
 
 /// The nearest network of `distances` (ties by id), if any.
-fn nearest(distances: &[(String, f64)]) -> Option<(&str, f64)> {
+fn nearest<'a>(distances: &[(&'a str, f64)]) -> Option<(&'a str, f64)> {
     distances
         .iter()
-        .map(|(id, d)| (id.as_str(), *d))
+        .copied()
         // Distances equal to the millimetre are a tie (networks over the
         // same stations differ only by rounding).
         .min_by(|a, b| {
@@ -209,7 +209,7 @@ impl NetworkSelector {
     }
 
     /// Re-evaluates with the rover's distances to the networks.
-    pub fn update(&mut self, distances: &[(String, f64)], now: Instant) -> Selection {
+    pub fn update(&mut self, distances: &[(&str, f64)], now: Instant) -> Selection {
         let Some((best, best_m)) = nearest(distances) else {
             return Selection::OutsideCoverage { nearest_m: None };
         };
@@ -221,7 +221,7 @@ impl NetworkSelector {
         let switch = match &self.current {
             None => true,
             Some((id, _)) if id == best => false,
-            Some((id, since)) => match distances.iter().find(|(n, _)| n == id) {
+            Some((id, since)) => match distances.iter().find(|(n, _)| *n == id) {
                 // The current network is gone or out of range: switch now.
                 None => true,
                 Some((_, d)) if *d > self.max_distance_m => true,
@@ -265,11 +265,11 @@ mod tests {
     #[test]
     fn inside_a_triangle_is_distance_zero_and_outside_is_distance_to_edge() {
         let c = two_triangles();
-        let d: BTreeMap<String, f64> = c.distances_m(at(-10e3, -20e3), &[]).into_iter().collect();
+        let d: BTreeMap<&str, f64> = c.distances_m(at(-10e3, -20e3), &[]).into_iter().collect();
         assert_eq!(d["W"], 0.0);
         assert!((d["E"] - 10e3).abs() < 50.0, "{d:?}");
         // 20 km south of the W triangle's south edge.
-        let d: BTreeMap<String, f64> = c.distances_m(at(-30e3, -50e3), &[]).into_iter().collect();
+        let d: BTreeMap<&str, f64> = c.distances_m(at(-30e3, -50e3), &[]).into_iter().collect();
         assert!((d["W"] - 20e3).abs() < 50.0, "{d:?}");
         // Only the allowed networks are measured.
         assert_eq!(c.distances_m(at(0.0, 0.0), &["E".to_string()]).len(), 1);

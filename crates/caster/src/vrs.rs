@@ -448,7 +448,8 @@ fn outside(
     plan: &VrsPlan,
     pos: [f64; 3],
 ) -> Option<Option<f64>> {
-    let d = coverage_now(engine, shared).distances_m(pos, &plan.networks);
+    let coverage = coverage_now(engine, shared);
+    let d = coverage.distances_m(pos, &plan.networks);
     let nearest = d
         .iter()
         .map(|x| x.1)
@@ -504,6 +505,9 @@ struct Behind {
     rest: Vec<u8>,
     /// When its epoch was published (the lag limit counts from there).
     processed_at: Instant,
+    /// The bytes hold observations (MSM), not only station frames: the
+    /// epoch counts as served once they are written.
+    observations: bool,
 }
 
 /// The virtual station of one session, as the epoch server keeps it.
@@ -695,15 +699,15 @@ impl VrsSlot {
                         && *d <= engine.serve.max_distance_m
                         && master_fresh(&p.snapshot, id, ctx.max_age_s)
                 })
-                .min_by(|a, b| a.1.total_cmp(&b.1).then_with(|| a.0.cmp(&b.0)));
+                .min_by(|a, b| a.1.total_cmp(&b.1).then_with(|| a.0.cmp(b.0)));
             match alt {
                 Some((alt, _)) => {
-                    if st.network.as_deref() != Some(alt.as_str()) {
+                    if st.network.as_deref() != Some(alt) {
                         inc(&book.master_fallbacks);
                         span.in_scope(|| warn!(network = %target, fallback = %alt, "vrs rover: master of its network is down, serving the nearest network with a master"));
                     }
-                    st.selector.set_current(&alt, now);
-                    alt
+                    st.selector.set_current(alt, now);
+                    alt.to_string()
                 }
                 None => target,
             }
@@ -758,7 +762,9 @@ impl VrsSlot {
             st.frames.extend_from_slice(&frames);
             st.last_arp = Some(now);
         }
+        let msm_from = st.frames.len();
         let errors = encode_epoch(epoch, plan.format, &mut st.frames);
+        let observations = st.frames.len() > msm_from;
         if errors > 0 {
             book.encode_errors
                 .fetch_add(u64::from(errors), Ordering::Relaxed);
@@ -785,13 +791,16 @@ impl VrsSlot {
         self.info.bytes.fetch_add(sent as u64, Ordering::Relaxed);
         tally.bytes += sent as u64;
         if sent == bytes.len() {
-            st.epochs += 1;
-            tally.epochs += 1;
-            tally.delays.push(p.processed_at.elapsed());
+            if observations {
+                st.epochs += 1;
+                tally.epochs += 1;
+                tally.delays.push(p.processed_at.elapsed());
+            }
         } else {
             st.behind = Some(Behind {
                 rest: bytes[sent..].to_vec(),
                 processed_at: p.processed_at,
+                observations,
             });
             self.wake.notify_one();
         }
@@ -850,8 +859,8 @@ impl VrsSlot {
         metrics: &Metrics,
         kick: &tokio_util::sync::CancellationToken,
     ) -> Result<(), End> {
-        let (rest, processed_at) = match &lock(&self.state).behind {
-            Some(b) => (b.rest.clone(), b.processed_at),
+        let (rest, processed_at, observations) = match &lock(&self.state).behind {
+            Some(b) => (b.rest.clone(), b.processed_at, b.observations),
             None => return Ok(()),
         };
         let age = processed_at.elapsed();
@@ -871,17 +880,22 @@ impl VrsSlot {
                 Err(_) => return Err(lagging()),
             },
         }
+        let served = u64::from(observations);
         let mut st = lock(&self.state);
         st.behind = None;
-        st.epochs += 1;
+        st.epochs += served;
         drop(st);
         self.info
             .bytes
             .fetch_add(rest.len() as u64, Ordering::Relaxed);
         Tally {
-            epochs: 1,
+            epochs: served,
             bytes: rest.len() as u64,
-            delays: vec![processed_at.elapsed()],
+            delays: if observations {
+                vec![processed_at.elapsed()]
+            } else {
+                Vec::new()
+            },
             ..Tally::default()
         }
         .flush(book, metrics);
