@@ -42,8 +42,9 @@
 //! goes back to the session's task, which finishes it within
 //! `rover_max_lag_s` (the server skips that rover's epochs meanwhile, and
 //! counts them) or drops the rover as lagging. A rover that closed is
-//! noticed by the server's read at the next epoch, or by its task every
-//! [`IDLE_READ`] while no epoch comes.
+//! noticed by the server's read at the next epoch, or, while no epoch
+//! comes, by the server's read of every rover each [`IDLE_READ`] (no
+//! session has a timer of its own).
 
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
@@ -903,8 +904,8 @@ impl VrsSlot {
     }
 }
 
-/// How often a session's task reads the rover's GGA lines itself while the
-/// epoch server has not (no epochs published).
+/// How often the epoch server reads the rovers' GGA lines while no epoch
+/// is published (a rover that left is noticed then).
 const IDLE_READ: Duration = Duration::from_secs(5);
 
 /// Bytes of GGA lines read from one rover per epoch at most.
@@ -924,6 +925,19 @@ impl VrsBook {
         });
         for t in tallies {
             t.flush(self, metrics);
+        }
+    }
+
+    /// Reads the GGA lines of every live rover not read for [`IDLE_READ`]
+    /// (no epoch came), ending the sessions of rovers that left.
+    fn read_idle(&self, metrics: &Metrics) {
+        for slot in self.slots() {
+            let mut st = lock(&slot.state);
+            if st.end.is_none() && st.last_read.elapsed() >= IDLE_READ {
+                if let Err(e) = slot.read_gga(&mut st, metrics) {
+                    slot.end(&mut st, e);
+                }
+            }
         }
     }
 
@@ -957,19 +971,37 @@ impl EpochSignal {
         self.ready.notify_one();
     }
 
-    /// Waits for the next epoch; `None` once stopped.
-    fn wait(&self) -> Option<Arc<Published>> {
+    /// Waits up to `idle` for the next epoch.
+    fn wait(&self, idle: Duration) -> Wait {
+        let deadline = Instant::now() + idle;
         let mut inbox = lock(&self.inbox);
         loop {
             if let Some(p) = inbox.0.take() {
-                return Some(p);
+                return Wait::Epoch(p);
             }
             if inbox.1 {
-                return None;
+                return Wait::Stopped;
             }
-            inbox = self.ready.wait(inbox).unwrap_or_else(|e| e.into_inner());
+            let Some(left) = deadline.checked_duration_since(Instant::now()) else {
+                return Wait::Idle;
+            };
+            inbox = self
+                .ready
+                .wait_timeout(inbox, left)
+                .unwrap_or_else(|e| e.into_inner())
+                .0;
         }
     }
+}
+
+/// What [`EpochSignal::wait`] found.
+#[derive(Debug)]
+enum Wait {
+    Epoch(Arc<Published>),
+    /// No epoch within the time given.
+    Idle,
+    /// The engine thread stopped.
+    Stopped,
 }
 
 /// Stops an [`EpochSignal`] when dropped (held by the engine thread).
@@ -996,9 +1028,14 @@ pub(crate) fn spawn_server(
     std::thread::Builder::new()
         .name("cnrtk-vrs".to_string())
         .spawn(move || {
-            while let Some(p) = signal.wait() {
+            loop {
+                let wait = signal.wait(IDLE_READ);
                 let Some(engine) = weak.upgrade() else { return };
-                engine.vrs.serve_all(&engine, &metrics, &p, threads);
+                match wait {
+                    Wait::Epoch(p) => engine.vrs.serve_all(&engine, &metrics, &p, threads),
+                    Wait::Idle => engine.vrs.read_idle(&metrics),
+                    Wait::Stopped => break,
+                }
             }
             if let Some(engine) = weak.upgrade() {
                 engine.vrs.engine_stopped();
@@ -1214,11 +1251,9 @@ pub(crate) async fn serve(
         slot.serve_epoch_guarded(&ctx, &mut tally);
         tally.flush(book, &metrics);
     }
-    // The epoch server reads the rover's GGA lines before each epoch; while
-    // no epoch comes, this task reads them every IDLE_READ (so a rover that
-    // left is noticed then).
-    let mut idle = tokio::time::interval_at(tokio::time::Instant::now() + IDLE_READ, IDLE_READ);
-    idle.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    // The epoch server reads the rover's GGA lines before each epoch, and
+    // every IDLE_READ while no epoch comes: this task wakes only for a
+    // rover that fell behind or a session that ended.
     let end = loop {
         tokio::select! {
             biased;
@@ -1229,14 +1264,6 @@ pub(crate) async fn serve(
                 }
                 if let Err(e) = slot.finish_behind(book, &metrics, &kick).await {
                     break e;
-                }
-            }
-            _ = idle.tick() => {
-                let mut st = lock(&slot.state);
-                if st.end.is_none() && st.last_read.elapsed() >= IDLE_READ {
-                    if let Err(e) = slot.read_gga(&mut st, &metrics) {
-                        break e;
-                    }
                 }
             }
         }

@@ -555,6 +555,47 @@ async fn a_rover_that_leaves_is_removed_and_the_others_keep_receiving() {
     caster.stop().await;
 }
 
+/// While no epoch is published (no station streams), the epoch server
+/// still reads every rover every few seconds: the GGA lines are taken and
+/// a rover that left is removed, the other kept.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn while_no_epoch_comes_gga_is_read_and_a_rover_that_leaves_is_removed() {
+    let _serial = SERIAL.lock().await;
+    let _ = data();
+    let caster = start_caster(&CATNET, &CATNET_NETS, "").await;
+    let gga = gga_at(inside_catnet());
+    let (staying, staying_tx) = rover(caster.ntrip, NtripVersion::V1, &gga).await;
+    let (leaving, leaving_tx) = rover(caster.ntrip, NtripVersion::V2, &gga).await;
+    wait_for(Duration::from_secs(20), "2 vrs sessions", || async {
+        vrs_rovers(&status(&caster).await).len() == 2
+    })
+    .await;
+    // A GGA line sent once the session runs is read by the server's idle
+    // read (the session's task read the first one).
+    let gga_before = metric_sum(&caster, "cnrtk_gga_received_total").await;
+    staying_tx.send(gga.as_bytes());
+    wait_for(
+        Duration::from_secs(20),
+        "the new GGA line to be read",
+        || async { metric_sum(&caster, "cnrtk_gga_received_total").await > gga_before },
+    )
+    .await;
+    assert_eq!(epochs_sent(&caster).await, 0.0, "no station streams");
+    leaving_tx.close();
+    let _ = leaving.stop().await;
+    wait_for(
+        Duration::from_secs(20),
+        "the session of the rover that left to be removed",
+        || async { vrs_rovers(&status(&caster).await).len() == 1 },
+    )
+    .await;
+    // The one that stayed is still there a read later.
+    tokio::time::sleep(Duration::from_secs(6)).await;
+    assert_eq!(vrs_rovers(&status(&caster).await).len(), 1);
+    let _ = staying.stop().await;
+    caster.stop().await;
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stalled_rover_is_dropped_for_lagging_and_the_others_lose_nothing() {
     let _serial = SERIAL.lock().await;
