@@ -279,6 +279,7 @@ pub fn status(shared: &Shared) -> Value {
         "caster": config.caster.name,
         "version": env!("CARGO_PKG_VERSION"),
         "uptime_s": shared.started.elapsed().as_secs_f64(),
+        "restart_needed": shared.restart_needed(),
         "connections": shared.conns.total(),
         "stations": stations,
         "mounts": mounts,

@@ -33,6 +33,8 @@ pub struct Metrics {
     pub upload_refused: AtomicU64,
     pub reloads: AtomicU64,
     pub reloads_rejected: AtomicU64,
+    /// 1 while the file in force has settings a reload cannot apply.
+    pub restart_needed: AtomicU64,
 }
 
 fn add(counter: &AtomicU64) {
@@ -304,6 +306,13 @@ pub fn render(m: &Metrics, hub: &Hub, rovers_per_mount: &[(String, u64)]) -> Str
             |s| &s.stalls,
         ),
     ];
+    header(
+        &mut out,
+        "cnrtk_config_restart_needed",
+        "gauge",
+        "1 when the configuration in force has changes that take effect only after a restart",
+    );
+    let _ = writeln!(out, "cnrtk_config_restart_needed {}", g(&m.restart_needed));
     header(
         &mut out,
         "cnrtk_station_up",

@@ -9,6 +9,7 @@
 
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
+use std::sync::atomic::Ordering;
 use std::sync::{Arc, RwLock};
 use std::time::{Duration, Instant};
 
@@ -84,6 +85,12 @@ pub enum RunError {
 #[derive(Debug)]
 pub struct Shared {
     config: RwLock<Arc<Config>>,
+    /// The configuration the daemon started with: what a reload cannot
+    /// change (listen addresses, engine, networks, logging) is still this.
+    started_config: Arc<Config>,
+    /// The settings of the file in force that differ from the ones started
+    /// with and wait for a restart.
+    restart_needed: RwLock<Vec<&'static str>>,
     pub hub: Hub,
     pub auth: Authenticator,
     pub metrics: Arc<Metrics>,
@@ -109,6 +116,15 @@ impl Shared {
     pub fn config(&self) -> Arc<Config> {
         match self.config.read() {
             Ok(c) => c.clone(),
+            Err(poisoned) => poisoned.into_inner().clone(),
+        }
+    }
+
+    /// The settings of the file in force that take effect only after a
+    /// restart (empty when the daemon runs what the file says).
+    pub fn restart_needed(&self) -> Vec<&'static str> {
+        match self.restart_needed.read() {
+            Ok(r) => r.clone(),
             Err(poisoned) => poisoned.into_inner().clone(),
         }
     }
@@ -171,8 +187,18 @@ impl Shared {
     /// are restarted or have their sessions ended; the rest is untouched.
     pub fn apply(self: &Arc<Self>, new: Config) {
         let old = self.config();
-        if new.caster.listen != old.caster.listen || new.admin != old.admin {
-            warn!("listen addresses changed: a restart is needed to apply them");
+        let pending = needs_restart(&self.started_config, &new);
+        if !pending.is_empty() {
+            warn!(
+                settings = pending.join(", "),
+                "these settings differ from the ones the daemon started with and take effect only after a restart"
+            );
+        }
+        self.metrics
+            .restart_needed
+            .store(u64::from(!pending.is_empty()), Ordering::Relaxed);
+        if let Ok(mut r) = self.restart_needed.write() {
+            *r = pending;
         }
         if let Ok(mut c) = self.config.write() {
             *c = Arc::new(new.clone());
@@ -231,6 +257,30 @@ impl Shared {
     }
 }
 
+/// The parts of `new` a reload cannot apply that differ from `started`:
+/// the listeners are bound, the engine thread and its networks built and
+/// the log subscriber installed once, at start.
+fn needs_restart(started: &Config, new: &Config) -> Vec<&'static str> {
+    let mut out = Vec::new();
+    if started.caster.listen != new.caster.listen {
+        out.push("caster.listen");
+    }
+    // The admin token is read per request; only the address is bound.
+    if started.admin.as_ref().map(|a| a.listen) != new.admin.as_ref().map(|a| a.listen) {
+        out.push("admin.listen");
+    }
+    if started.engine != new.engine {
+        out.push("engine");
+    }
+    if started.networks != new.networks {
+        out.push("network");
+    }
+    if started.log != new.log {
+        out.push("log");
+    }
+    out
+}
+
 /// Whether the station behind a `station` mount kept its configuration.
 fn mount_stations_same(old: &Config, new: &Config, mount: &str) -> bool {
     match new.mounts.get(mount).map(|m| &m.kind) {
@@ -258,6 +308,8 @@ pub async fn run(
     let metrics = Arc::new(Metrics::default());
     let shared = Arc::new(Shared {
         config: RwLock::new(Arc::new(config.clone())),
+        started_config: Arc::new(config.clone()),
+        restart_needed: RwLock::new(Vec::new()),
         hub: Hub::default(),
         auth: Authenticator::new(metrics.clone()),
         metrics,

@@ -105,3 +105,83 @@ mounts = ["RELAY"]
     assert_eq!(caster.admin_get("/nope").await.0, 404);
     caster.stop().await;
 }
+
+/// A reload that changes what only a restart applies (here `[log]` and
+/// `[engine]`) is applied for the rest and says so: `/status`
+/// `restart_needed` names the settings and `cnrtk_config_restart_needed`
+/// is 1; a users-only change does not set it, and a file back to the
+/// settings the daemon started with clears it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_reload_names_the_settings_that_wait_for_a_restart() {
+    let text = |level: &str, deadline_s: f64, users: &[&str]| {
+        let mut t = format!(
+            r#"
+[log]
+level = "{level}"
+
+[engine]
+epoch_deadline_s = {deadline_s:?}
+
+[[station]]
+id = "STR17"
+source = {{ file = "rtcm3/swiftnav_stromlo_2018-07-14/missing-beidou-STR17.rtcm3", rate_hz = 20.0, loop = true }}
+
+[[mount]]
+name = "RELAY"
+kind = "station"
+station = "STR17"
+"#
+        );
+        for u in users {
+            t.push_str(&format!(
+                "\n[[user]]\nname = \"{u}\"\npassword_hash = \"{}\"\nmounts = [\"RELAY\"]\n",
+                phc("pw")
+            ));
+        }
+        t
+    };
+    let caster = TestCaster::start(&text("info", 0.5, &["a"]), &[]).await;
+    assert!(restart_needed(&caster).await.is_empty());
+    assert_eq!(caster.metric("cnrtk_config_restart_needed").await, 0.0);
+    // Users only: applied, nothing waits.
+    reload(&caster, text("info", 0.5, &["a", "b"]), 1.0).await;
+    assert!(restart_needed(&caster).await.is_empty());
+    assert_eq!(caster.metric("cnrtk_config_restart_needed").await, 0.0);
+    // Log level and engine deadline: named, the new user still applied.
+    reload(&caster, text("debug", 0.8, &["a", "b", "c"]), 2.0).await;
+    assert_eq!(restart_needed(&caster).await, ["engine", "log"]);
+    assert_eq!(caster.metric("cnrtk_config_restart_needed").await, 1.0);
+    let (a, _r) = connect_rover(caster.ntrip, "RELAY", "c", "pw", NtripVersion::V1, None).await;
+    assert!(
+        matches!(a, Answer::Stream),
+        "user c added by the reload: {a:?}"
+    );
+    // Back to the settings started with: nothing waits any more.
+    reload(&caster, text("info", 0.5, &["a"]), 3.0).await;
+    assert!(restart_needed(&caster).await.is_empty());
+    assert_eq!(caster.metric("cnrtk_config_restart_needed").await, 0.0);
+    caster.stop().await;
+}
+
+/// `/status` `restart_needed`.
+async fn restart_needed(caster: &TestCaster) -> Vec<String> {
+    let (code, body) = caster.admin_get("/status").await;
+    assert_eq!(code, 200, "{body}");
+    let v: serde_json::Value = serde_json::from_str(&body).expect("status JSON");
+    v["restart_needed"]
+        .as_array()
+        .expect("restart_needed list")
+        .iter()
+        .map(|s| s.as_str().expect("name").to_string())
+        .collect()
+}
+
+/// Sends a new configuration and waits until it is the `n`th applied.
+async fn reload(caster: &TestCaster, toml: String, n: f64) {
+    caster
+        .reload
+        .send(config(&toml, &[]))
+        .await
+        .expect("reload");
+    caster.wait_metric("cnrtk_reloads_total", |v| v == n).await;
+}
