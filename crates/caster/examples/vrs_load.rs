@@ -161,7 +161,7 @@ fn main() -> anyhow::Result<()> {
     let q = |p: f64| per_epoch_s[((per_epoch_s.len() - 1) as f64 * p).round() as usize];
     let rover_epochs = (n * snaps.len()) as f64;
     println!(
-        "{{\"rovers\":{n},\"path\":\"{}\",\"epochs\":{},\"shared_ms_per_epoch\":{:.3},\"cpu_us_per_rover_epoch\":{:.2},\"epoch_all_rovers_p50_ms\":{:.1},\"epoch_all_rovers_p99_ms\":{:.1},\"bytes_per_rover_epoch\":{:.0},\"sats_per_rover_epoch\":{:.2},\"rss_kib_per_rover\":{:.2},\"output_fnv1a\":\"{digest:016x}\"}}",
+        "{{\"rovers\":{n},\"path\":\"{}\",\"epochs\":{},\"shared_ms_per_epoch\":{:.3},\"cpu_us_per_rover_epoch\":{:.2},\"epoch_all_rovers_p50_ms\":{:.1},\"epoch_all_rovers_p99_ms\":{:.1},\"bytes_per_rover_epoch\":{:.0},\"sats_per_rover_epoch\":{:.2},\"rss_kib_per_rover\":{:.2},\"output_fnv1a\":{}}}",
         if unshared {
             "epoch"
         } else if with {
@@ -177,6 +177,12 @@ fn main() -> anyhow::Result<()> {
         bytes as f64 / rover_epochs,
         sats as f64 / rover_epochs,
         rss1.saturating_sub(rss0) as f64 / n as f64,
+        // Only `--digest` hashes the bytes; without it there is none.
+        if with_digest {
+            format!("\"{digest:016x}\"")
+        } else {
+            "null".to_string()
+        },
     );
     Ok(())
 }

@@ -168,11 +168,12 @@ fn nearest<'a>(distances: &[(&'a str, f64)]) -> Option<(&'a str, f64)> {
         })
 }
 
-/// Outcome of [`NetworkSelector::update`].
+/// Outcome of [`NetworkSelector::update`]; the id borrows from the
+/// distances it was given (no allocation per rover-epoch).
 #[derive(Debug, Clone, PartialEq)]
-pub enum Selection {
+pub enum Selection<'a> {
     /// Serve this network (`changed`: it differs from the previous one).
-    Network { id: String, changed: bool },
+    Network { id: &'a str, changed: bool },
     /// The rover is farther than the limit from every network.
     OutsideCoverage { nearest_m: Option<f64> },
 }
@@ -209,7 +210,7 @@ impl NetworkSelector {
     }
 
     /// Re-evaluates with the rover's distances to the networks.
-    pub fn update(&mut self, distances: &[(&str, f64)], now: Instant) -> Selection {
+    pub fn update<'a>(&mut self, distances: &[(&'a str, f64)], now: Instant) -> Selection<'a> {
         let Some((best, best_m)) = nearest(distances) else {
             return Selection::OutsideCoverage { nearest_m: None };
         };
@@ -230,10 +231,17 @@ impl NetworkSelector {
                 }
             },
         };
+        // Kept: the current network is among the distances (else `switch`).
+        let id = match &self.current {
+            Some((cur, _)) if !switch => distances
+                .iter()
+                .find(|(n, _)| n == cur)
+                .map_or(best, |(n, _)| *n),
+            _ => best,
+        };
         if switch {
             self.current = Some((best.to_string(), now));
         }
-        let id = self.current().unwrap_or(best).to_string();
         Selection::Network {
             id,
             changed: switch,
@@ -284,7 +292,7 @@ mod tests {
         assert_eq!(
             sel,
             Selection::Network {
-                id: "W".into(),
+                id: "W",
                 changed: true
             }
         );
@@ -295,7 +303,7 @@ mod tests {
             assert_eq!(
                 sel,
                 Selection::Network {
-                    id: "W".into(),
+                    id: "W",
                     changed: false
                 }
             );
@@ -310,7 +318,7 @@ mod tests {
         assert_eq!(
             sel,
             Selection::Network {
-                id: "W".into(),
+                id: "W",
                 changed: false
             }
         );
@@ -322,7 +330,7 @@ mod tests {
         assert_eq!(
             sel,
             Selection::Network {
-                id: "E".into(),
+                id: "E",
                 changed: true
             }
         );

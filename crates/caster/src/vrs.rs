@@ -660,12 +660,13 @@ impl VrsSlot {
             .pins
             .get(&self.user)
             .filter(|n| plan.networks.is_empty() || plan.networks.contains(n))
-            .filter(|n| p.snapshot.networks.contains_key(*n))
-            .cloned();
-        let target = match &pinned {
+            .filter(|n| p.snapshot.networks.contains_key(*n));
+        // Borrowed from the pins or the epoch's coverage: no allocation
+        // per rover-epoch while the network stays the same.
+        let target: &str = match pinned {
             Some(n) => {
                 st.selector.set_current(n, now);
-                n.clone()
+                n
             }
             None => match st
                 .selector
@@ -690,7 +691,7 @@ impl VrsSlot {
         // A network whose master is down cannot be served: fall back to
         // the nearest network of the mount whose master is up (a new
         // station, as continuity cannot be kept), and say so.
-        let target = if pinned.is_none() && !master_fresh(&p.snapshot, &target, ctx.max_age_s) {
+        let target = if pinned.is_none() && !master_fresh(&p.snapshot, target, ctx.max_age_s) {
             let alt = p
                 .coverage
                 .distances_m(latest, &plan.networks)
@@ -708,7 +709,7 @@ impl VrsSlot {
                         span.in_scope(|| warn!(network = %target, fallback = %alt, "vrs rover: master of its network is down, serving the nearest network with a master"));
                     }
                     st.selector.set_current(alt, now);
-                    alt.to_string()
+                    alt
                 }
                 None => target,
             }
@@ -717,7 +718,7 @@ impl VrsSlot {
         };
         let mut new_station = st.last_arp.is_none();
         if let Some(from) = st.network.as_deref().filter(|f| *f != target) {
-            if continuity_kept(&p.snapshot, from, &target, ctx.max_age_s) {
+            if continuity_kept(&p.snapshot, from, target, ctx.max_age_s) {
                 inc(&book.switches_kept);
                 span.in_scope(|| info!(from, network = %target, station_id = st.station_id, "vrs rover changed network, station kept (common level)"));
             } else {
@@ -732,14 +733,16 @@ impl VrsSlot {
             st.switches += 1;
             st.new_stations += u64::from(new_station);
         }
-        if st.network.as_deref() != Some(target.as_str()) {
-            *lock(&self.info.station) = Some(target.clone());
-            st.network = Some(target.clone());
+        if st.network.as_deref() != Some(target) {
+            *lock(&self.info.station) = Some(target.to_string());
+            st.network = Some(target.to_string());
         }
-        st.pinned = pinned;
+        if st.pinned.as_ref() != pinned {
+            st.pinned = pinned.cloned();
+        }
         let epoch = match st.generator.epoch_into(
             &p.snapshot,
-            &target,
+            target,
             latest,
             &p.store,
             &p.geometry,
