@@ -35,7 +35,7 @@ use tracing::{debug, info, warn, Instrument};
 
 use crate::auth::AuthOutcome;
 use crate::config::{Source, User};
-use crate::hub::{unix_ms, RelaySlot, SlotWork, StationHandle};
+use crate::hub::{RelaySlot, SlotWork, StationHandle};
 use crate::ingest::{pump, FrameSink};
 use crate::metrics::Metrics;
 use crate::mount::{near_candidates, plan, Candidate, MountPlan, NearSelector};
@@ -450,18 +450,15 @@ async fn rover_session(
         return;
     }
     Metrics::inc(&metrics.rover_sessions);
-    let guard = shared.sessions.register(SessionInfo {
-        kind: SessionKind::Rover {
+    let guard = shared.sessions.register(SessionInfo::new(
+        SessionKind::Rover {
             user,
             mount: mount.clone(),
         },
         peer,
-        started_unix_ms: unix_ms(),
-        bytes: Default::default(),
-        relay: Default::default(),
-        station: Default::default(),
-        kick: shared.shutdown.child_token(),
-    });
+        None,
+        shared.shutdown.child_token(),
+    ));
     let info = guard.info.clone();
     let kick = info.kick.clone();
     let mut gga = GgaLines::default();
@@ -851,17 +848,14 @@ async fn upload(
         return;
     }
     Metrics::inc(&shared.metrics.upload_sessions);
-    let guard = shared.sessions.register(SessionInfo {
-        kind: SessionKind::Upload {
+    let guard = shared.sessions.register(SessionInfo::new(
+        SessionKind::Upload {
             station: station_id.clone(),
         },
         peer,
-        started_unix_ms: unix_ms(),
-        bytes: Default::default(),
-        relay: Default::default(),
-        station: std::sync::Mutex::new(Some(station_id.clone())),
-        kick: shared.shutdown.child_token(),
-    });
+        Some(station_id.clone()),
+        shared.shutdown.child_token(),
+    ));
     let span = tracing::info_span!("station", station = %station_id, peer = %peer);
     drop(cfg);
     async {

@@ -135,6 +135,27 @@ pub struct SessionInfo {
     pub kick: CancellationToken,
 }
 
+impl SessionInfo {
+    /// A session starting now, with nothing sent or received yet; `kick`
+    /// ends it.
+    pub fn new(
+        kind: SessionKind,
+        peer: SocketAddr,
+        station: Option<String>,
+        kick: CancellationToken,
+    ) -> SessionInfo {
+        SessionInfo {
+            kind,
+            peer,
+            started_unix_ms: crate::hub::unix_ms(),
+            bytes: AtomicU64::new(0),
+            relay: OnceLock::new(),
+            station: Mutex::new(station),
+            kick,
+        }
+    }
+}
+
 /// All live sessions by id.
 #[derive(Debug, Default)]
 pub struct Sessions {

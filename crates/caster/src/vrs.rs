@@ -71,7 +71,6 @@ use tracing::{debug, error, info, warn};
 use crate::config::{MountKind, MsmFormat};
 use crate::coverage::{Coverage, NetworkSelector, Selection};
 use crate::engine_task::{EngineService, Published};
-use crate::hub::unix_ms;
 use crate::metrics::{label, Histogram, Metrics};
 use crate::rover::{line_gga, write_with_body, GgaLines};
 use crate::run::Shared;
@@ -1122,18 +1121,15 @@ pub(crate) async fn serve(
     }
     Metrics::inc(&metrics.rover_sessions);
     inc(&book.sessions);
-    let guard = shared.sessions.register(SessionInfo {
-        kind: SessionKind::Rover {
+    let guard = shared.sessions.register(SessionInfo::new(
+        SessionKind::Rover {
             user: user.clone(),
             mount: mount.clone(),
         },
         peer,
-        started_unix_ms: unix_ms(),
-        bytes: Default::default(),
-        relay: Default::default(),
-        station: Default::default(),
-        kick: shared.shutdown.child_token(),
-    });
+        None,
+        shared.shutdown.child_token(),
+    ));
     let info = guard.info.clone();
     let kick = info.kick.clone();
     let mut buf = [0u8; 512];
