@@ -36,13 +36,15 @@ pub fn parse_pos(text: &str) -> Result<[f64; 3]> {
     }
 }
 
+/// The options this command takes (each `--NAME VALUE`); `cnrtk help`
+/// names every one (tested).
+pub const OPTIONS: &[&str] = &["obs", "nav", "pos", "mask", "systems", "start", "end"];
+/// Its switches (`--NAME`, no value).
+pub const SWITCHES: &[&str] = &[];
+
 /// Runs the command.
 pub fn run(args: &[String]) -> Result<()> {
-    let a = Args::parse(
-        args,
-        &["obs", "nav", "pos", "mask", "systems", "start", "end"],
-        &[],
-    )?;
+    let a = Args::parse(args, OPTIONS, SWITCHES)?;
     let obs_path = a.required("obs")?;
     let obs = read_obs(Path::new(obs_path))?;
     let nav = load_navigation(a.required("nav")?)?;

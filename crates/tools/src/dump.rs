@@ -206,9 +206,15 @@ pub fn item_json(item: &DecodedItem, epochs: bool) -> Option<Value> {
     }
 }
 
+/// The options this command takes (each `--NAME VALUE`); `cnrtk help`
+/// names every one (tested).
+pub const OPTIONS: &[&str] = &["date"];
+/// Its switches (`--NAME`, no value).
+pub const SWITCHES: &[&str] = &["epochs", "stats"];
+
 /// Runs the command.
 pub fn run(args: &[String]) -> Result<()> {
-    let a = Args::parse(args, &["date"], &["epochs", "stats"])?;
+    let a = Args::parse(args, OPTIONS, SWITCHES)?;
     let [input] = a.positional() else {
         anyhow::bail!("usage: cnrtk dump [--date YYYY-MM-DD] [--epochs] [--stats] FILE|-");
     };

@@ -79,10 +79,16 @@ pub fn verify_password(password: &str, hash: &str) -> Result<bool, PasswdError> 
     }
 }
 
+/// The options this command takes (each `--NAME VALUE`); `cnrtk help`
+/// names every one (tested).
+pub const OPTIONS: &[&str] = &["verify"];
+/// Its switches (`--NAME`, no value).
+pub const SWITCHES: &[&str] = &[];
+
 /// `cnrtk passwd [--verify HASH]`: prints the hash of the password on stdin;
 /// with `--verify`, succeeds only if the password matches `HASH`.
 pub fn run(args: &[String]) -> Result<()> {
-    let args = Args::parse(args, &["verify"], &[])?;
+    let args = Args::parse(args, OPTIONS, SWITCHES)?;
     if let Some(extra) = args.positional().first() {
         bail!("unexpected argument {extra:?} (the password is read from stdin)");
     }

@@ -1408,25 +1408,27 @@ impl Hub {
     }
 }
 
+/// The options this command takes (each `--NAME VALUE`); `cnrtk help`
+/// names every one (tested).
+pub const OPTIONS: &[&str] = &[
+    "scenario",
+    "upload",
+    "serve",
+    "password-env",
+    "speed",
+    "ntrip-version",
+    "format",
+    "passes",
+];
+/// Its switches (`--NAME`, no value).
+pub const SWITCHES: &[&str] = &["loop"];
+
 /// `cnrtk replay --scenario FILE (--upload HOST:PORT | --serve ADDR)
 /// [--password-env VAR] [--speed X] [--ntrip-version 1|2] [--loop]
 /// [--format msm7|msm4]`.
 pub fn run(args: &[String]) -> anyhow::Result<()> {
     use anyhow::{anyhow, bail, Context};
-    let a = crate::args::Args::parse(
-        args,
-        &[
-            "scenario",
-            "upload",
-            "serve",
-            "password-env",
-            "speed",
-            "ntrip-version",
-            "format",
-            "passes",
-        ],
-        &["loop"],
-    )?;
+    let a = crate::args::Args::parse(args, OPTIONS, SWITCHES)?;
     let scn = scenario::load(std::path::Path::new(a.required("scenario")?))?;
     let mut opts = ReplayOptions {
         looped: a.switch("loop"),

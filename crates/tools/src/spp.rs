@@ -83,13 +83,15 @@ pub fn window<'a>(args: &Args, epochs: &'a [ObsEpoch]) -> Result<Vec<&'a ObsEpoc
         .collect())
 }
 
+/// The options this command takes (each `--NAME VALUE`); `cnrtk help`
+/// names every one (tested).
+pub const OPTIONS: &[&str] = &["obs", "nav", "mask", "systems", "start", "end"];
+/// Its switches (`--NAME`, no value).
+pub const SWITCHES: &[&str] = &["no-iono", "no-tropo", "sats"];
+
 /// Runs the command.
 pub fn run(args: &[String]) -> Result<()> {
-    let a = Args::parse(
-        args,
-        &["obs", "nav", "mask", "systems", "start", "end"],
-        &["no-iono", "no-tropo", "sats"],
-    )?;
+    let a = Args::parse(args, OPTIONS, SWITCHES)?;
     let obs = read_obs(Path::new(a.required("obs")?))?;
     let nav = load_navigation(a.required("nav")?)?;
     let opts = SppOptions {

@@ -407,27 +407,29 @@ fn run_json(r: &BoundaryRun, path: &[PathPoint]) -> serde_json::Value {
     json!({"per_point": per_point, "per_sat": per_sat})
 }
 
+/// The options this command takes (each `--NAME VALUE`); `cnrtk help`
+/// names every one (tested).
+pub const OPTIONS: &[&str] = &[
+    "scenario",
+    "path",
+    "networks",
+    "points",
+    "leveling",
+    "interpolation",
+    "start",
+    "end",
+    "duration-s",
+    "out",
+];
+/// Its switches (`--NAME`, no value).
+pub const SWITCHES: &[&str] = &[];
+
 /// `cnrtk eval boundary --scenario FILE [--path LAT,LON:LAT,LON]
 /// [--networks N1,N2] [--points N] [--leveling master|off]
 /// [--interpolation linear|idw] [--start T] [--end T] [--duration-s S]
 /// [--out DIR]`.
 pub fn run(args: &[String]) -> anyhow::Result<()> {
-    let a = Args::parse(
-        args,
-        &[
-            "scenario",
-            "path",
-            "networks",
-            "points",
-            "leveling",
-            "interpolation",
-            "start",
-            "end",
-            "duration-s",
-            "out",
-        ],
-        &[],
-    )?;
+    let a = Args::parse(args, OPTIONS, SWITCHES)?;
     let scn = super::scenario_of(&a)?.ok_or_else(|| anyhow::anyhow!("missing --scenario"))?;
     let networks = match a.optional("networks") {
         Some(v) => match v.split_once(',') {

@@ -338,25 +338,27 @@ fn stats_json(s: &Stats) -> serde_json::Value {
     json!({"epochs": s.epochs, "h_2drms_m": s.h_2drms_m, "v_rms_m": s.v_rms_m})
 }
 
+/// The options this command takes (each `--NAME VALUE`); `cnrtk help`
+/// names every one (tested).
+pub const OPTIONS: &[&str] = &[
+    "scenario",
+    "networks",
+    "leveling",
+    "mask-deg",
+    "skip-s",
+    "start",
+    "end",
+    "duration-s",
+    "out",
+];
+/// Its switches (`--NAME`, no value).
+pub const SWITCHES: &[&str] = &[];
+
 /// `cnrtk eval predicted --scenario FILE [--networks N1,N2]
 /// [--leveling master|off] [--mask-deg D] [--skip-s S] [--start T]
 /// [--end T] [--duration-s S] [--out DIR]`.
 pub fn run(args: &[String]) -> anyhow::Result<()> {
-    let a = Args::parse(
-        args,
-        &[
-            "scenario",
-            "networks",
-            "leveling",
-            "mask-deg",
-            "skip-s",
-            "start",
-            "end",
-            "duration-s",
-            "out",
-        ],
-        &[],
-    )?;
+    let a = Args::parse(args, OPTIONS, SWITCHES)?;
     let scn = super::scenario_of(&a)?.ok_or_else(|| anyhow::anyhow!("missing --scenario"))?;
     let (user, user_pos) = super::user_position_ecef_m(&scn)?;
     let (networks, switch_at) = user_networks(&scn, a.optional("networks"))?;

@@ -681,23 +681,25 @@ fn parse_xyz(v: &str) -> Result<[f64; 3], EvalError> {
     }
 }
 
+/// The options this command takes (each `--NAME VALUE`); `cnrtk help`
+/// names every one (tested).
+pub const OPTIONS: &[&str] = &[
+    "pos",
+    "ref",
+    "ref-track",
+    "scenario",
+    "from",
+    "to",
+    "skip-s",
+    "out",
+];
+/// Its switches (`--NAME`, no value).
+pub const SWITCHES: &[&str] = &[];
+
 /// `cnrtk eval rover --pos FILE.pos [--ref X,Y,Z | --ref-track TRACK.csv |
 /// --scenario FILE] [--from T] [--to T] [--skip-s S] [--out DIR]`.
 pub fn run(args: &[String]) -> anyhow::Result<()> {
-    let a = Args::parse(
-        args,
-        &[
-            "pos",
-            "ref",
-            "ref-track",
-            "scenario",
-            "from",
-            "to",
-            "skip-s",
-            "out",
-        ],
-        &[],
-    )?;
+    let a = Args::parse(args, OPTIONS, SWITCHES)?;
     let pos_path = PathBuf::from(a.required("pos")?);
     let scn = super::scenario_of(&a)?;
     let given = ["ref", "ref-track", "scenario"]

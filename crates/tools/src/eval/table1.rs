@@ -585,22 +585,24 @@ fn details_json(res: &Table1) -> serde_json::Value {
     })
 }
 
+/// The options this command takes (each `--NAME VALUE`); `cnrtk help`
+/// names every one (tested).
+pub const OPTIONS: &[&str] = &[
+    "scenario",
+    "truth",
+    "leveling",
+    "start",
+    "end",
+    "duration-s",
+    "out",
+];
+/// Its switches (`--NAME`, no value).
+pub const SWITCHES: &[&str] = &[];
+
 /// `cnrtk eval table1 --scenario FILE [--truth FILE] [--leveling
 /// master|off] [--start T] [--end T] [--duration-s S] [--out DIR]`.
 pub fn run(args: &[String]) -> anyhow::Result<()> {
-    let a = Args::parse(
-        args,
-        &[
-            "scenario",
-            "truth",
-            "leveling",
-            "start",
-            "end",
-            "duration-s",
-            "out",
-        ],
-        &[],
-    )?;
+    let a = Args::parse(args, OPTIONS, SWITCHES)?;
     let scn = super::scenario_of(&a)?.ok_or_else(|| anyhow::anyhow!("missing --scenario"))?;
     let leveling = leveling_option(&a)?.unwrap_or(LevelingMode::On);
     let truth_path = match a.optional("truth") {

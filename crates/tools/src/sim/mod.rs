@@ -926,31 +926,33 @@ fn parse_num<T: std::str::FromStr>(
     }
 }
 
+/// The options this command takes (each `--NAME VALUE`); `cnrtk help`
+/// names every one (tested).
+pub const OPTIONS: &[&str] = &[
+    "layout",
+    "seed",
+    "out",
+    "start",
+    "duration",
+    "interval",
+    "scenario-out",
+    "nav",
+    "mask",
+    "slip-rate",
+    "gap-rate",
+    "upload",
+    "serve",
+    "password-env",
+    "ntrip-version",
+    "speed",
+    "systems",
+];
+/// Its switches (`--NAME`, no value).
+pub const SWITCHES: &[&str] = &["live-users"];
+
 /// Every option `cnrtk sim` takes (the live ones: [`live::options_from`]).
 fn parse_args(args: &[String]) -> anyhow::Result<Args> {
-    Args::parse(
-        args,
-        &[
-            "layout",
-            "seed",
-            "out",
-            "start",
-            "duration",
-            "interval",
-            "scenario-out",
-            "nav",
-            "mask",
-            "slip-rate",
-            "gap-rate",
-            "upload",
-            "serve",
-            "password-env",
-            "ntrip-version",
-            "speed",
-            "systems",
-        ],
-        &["live-users"],
-    )
+    Args::parse(args, OPTIONS, SWITCHES)
 }
 
 /// Options of `cnrtk sim` from the command line.
