@@ -486,6 +486,13 @@ fn check_stream(o: &Outcome) -> Stream {
     ] {
         assert!(o.metrics.contains(sample), "{sample} missing in /metrics");
     }
+    // A daemon with stations, networks and vrs rovers exports every kind
+    // of metric: each is in the operator's list (docs/operations.md).
+    let undocumented = support::undocumented_metrics(&o.metrics);
+    assert!(
+        undocumented.is_empty(),
+        "metrics not named in docs/operations.md: {undocumented:?}"
+    );
     s
 }
 

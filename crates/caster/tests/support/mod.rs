@@ -421,3 +421,50 @@ pub async fn upload_v1(addr: SocketAddr, mount: &str, password: &str) -> Result<
         }
     }
 }
+
+/// The metric families of a `/metrics` text (its `# TYPE` lines) that
+/// docs/operations.md does not name. The page names them in backticks,
+/// with or without the `cnrtk_` prefix, with `{a,b}` for alternatives and
+/// `{label}` (no comma) for labels, possibly across a line break.
+pub fn undocumented_metrics(metrics: &str) -> Vec<String> {
+    let page = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs/operations.md"),
+    )
+    .expect("read docs/operations.md");
+    let mut named = std::collections::BTreeSet::new();
+    for (i, span) in page.split('`').enumerate() {
+        if i % 2 == 1 {
+            let span: String = span.split_whitespace().collect();
+            for name in expand_braces(&span) {
+                named.insert(name.trim_start_matches("cnrtk_").to_string());
+            }
+        }
+    }
+    metrics
+        .lines()
+        .filter_map(|l| l.strip_prefix("# TYPE ")?.split(' ').next())
+        .filter(|name| !named.contains(name.trim_start_matches("cnrtk_")))
+        .map(str::to_string)
+        .collect()
+}
+
+/// `a_{b,c}_d{label}` → `a_b_d`, `a_c_d` (a brace group without a comma
+/// is a label and is dropped).
+fn expand_braces(s: &str) -> Vec<String> {
+    let Some(open) = s.find('{') else {
+        return vec![s.to_string()];
+    };
+    let Some(len) = s[open..].find('}') else {
+        return vec![s.to_string()];
+    };
+    let (head, group, tail) = (&s[..open], &s[open + 1..open + len], &s[open + len + 1..]);
+    let choices: Vec<&str> = if group.contains(',') {
+        group.split(',').collect()
+    } else {
+        vec![""]
+    };
+    choices
+        .iter()
+        .flat_map(|c| expand_braces(&format!("{head}{c}{tail}")))
+        .collect()
+}
