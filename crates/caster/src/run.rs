@@ -269,7 +269,10 @@ fn needs_restart(started: &Config, new: &Config) -> Vec<&'static str> {
     if started.admin.as_ref().map(|a| a.listen) != new.admin.as_ref().map(|a| a.listen) {
         out.push("admin.listen");
     }
-    if started.engine != new.engine {
+    // Without a network in either file no engine runs, nor would after a
+    // restart: its settings are then nothing to wait for.
+    let any_network = !started.networks.is_empty() || !new.networks.is_empty();
+    if started.engine != new.engine && any_network {
         out.push("engine");
     }
     if started.networks != new.networks {
@@ -378,5 +381,47 @@ pub async fn run(
             error!(tasks, "tasks still running after the grace period");
             Err(RunError::DrainTimeout { tasks, grace })
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    /// A configuration of three TCP stations, optionally one network over
+    /// them, with the given `[engine]` epoch deadline and log level.
+    fn config(network: bool, deadline_s: f64, level: &str) -> Config {
+        let mut text =
+            format!("[log]\nlevel = \"{level}\"\n\n[engine]\nepoch_deadline_s = {deadline_s:?}\n");
+        for id in ["A", "B", "C"] {
+            text.push_str(&format!(
+                "\n[[station]]\nid = \"{id}\"\nsource = {{ tcp = \"127.0.0.1:9\" }}\n"
+            ));
+        }
+        if network {
+            text.push_str(
+                "\n[[network]]\nid = \"N\"\nmaster = \"A\"\nauxiliaries = [\"B\", \"C\"]\n",
+            );
+        }
+        Config::from_toml(&text, Path::new("."), &|_| None)
+            .unwrap_or_else(|e| panic!("test config: {e}"))
+    }
+
+    #[test]
+    fn engine_settings_wait_for_a_restart_only_where_an_engine_runs() {
+        // No network before or after: no engine, nothing to wait for.
+        assert!(needs_restart(&config(false, 0.5, "info"), &config(false, 0.8, "info")).is_empty());
+        // The engine runs: its settings wait.
+        assert_eq!(
+            needs_restart(&config(true, 0.5, "info"), &config(true, 0.8, "info")),
+            ["engine"]
+        );
+        // A network added (and the engine changed with it) waits too.
+        assert_eq!(
+            needs_restart(&config(false, 0.5, "info"), &config(true, 0.8, "debug")),
+            ["engine", "network", "log"]
+        );
+        assert!(needs_restart(&config(true, 0.5, "info"), &config(true, 0.5, "info")).is_empty());
     }
 }

@@ -147,9 +147,11 @@ station = "STR17"
     reload(&caster, text("info", 0.5, &["a", "b"]), 1.0).await;
     assert!(restart_needed(&caster).await.is_empty());
     assert_eq!(caster.metric("cnrtk_config_restart_needed").await, 0.0);
-    // Log level and engine deadline: named, the new user still applied.
+    // Log level and engine deadline: the log level is named (no network
+    // runs an engine here, so its deadline is nothing to wait for; see
+    // run.rs's unit test), the new user still applied.
     reload(&caster, text("debug", 0.8, &["a", "b", "c"]), 2.0).await;
-    assert_eq!(restart_needed(&caster).await, ["engine", "log"]);
+    assert_eq!(restart_needed(&caster).await, ["log"]);
     assert_eq!(caster.metric("cnrtk_config_restart_needed").await, 1.0);
     let (a, _r) = connect_rover(caster.ntrip, "RELAY", "c", "pw", NtripVersion::V1, None).await;
     assert!(
